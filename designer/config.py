@@ -1,0 +1,291 @@
+"""Design configuration: the TOML schema, loading, and validation.
+
+Every check names the offending key and says what to change, so that the CLI
+can print it as one line (see :class:`ConfigError`).
+"""
+from __future__ import annotations
+
+import difflib
+import importlib.resources
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from designer.errors import ConfigError
+
+
+def _positive(v: float) -> str | None:
+    return None if v > 0 else "must be > 0"
+
+
+def _non_negative(v: float) -> str | None:
+    return None if v >= 0 else "must be >= 0"
+
+
+def _finite(v: float) -> str | None:
+    return None
+
+
+def _one_of(*choices: str) -> Callable[[Any], str | None]:
+    def check(v: Any) -> str | None:
+        return None if v in choices else "must be one of " + ", ".join(repr(c) for c in choices)
+    return check
+
+
+def _int_range(lo: int, hi: int) -> Callable[[Any], str | None]:
+    def check(v: Any) -> str | None:
+        return None if lo <= v <= hi else f"must be an integer from {lo} to {hi}"
+    return check
+
+
+@dataclass(frozen=True)
+class Key:
+    """One configuration key: its type, its check and what it means."""
+
+    kind: str  # "float", "int", "str", "matrix"
+    check: Callable[[Any], str | None]
+    doc: str
+
+
+# The schema: section -> key -> Key. Units are in the key names.
+SCHEMA: dict[str, dict[str, Key]] = {
+    "robot": {
+        "mass_kg": Key("float", _positive, "robot mass m (Table 1)"),
+        "Iyy_kgm2": Key("float", _positive, "moment of inertia about y (Table 1)"),
+        "Izz_kgm2": Key("float", _positive, "moment of inertia about z (Table 1)"),
+        "arm_length_m": Key("float", _positive, "arm length L_a (Table 1)"),
+        "wheel_radius_m": Key("float", _positive, "wheel radius R (Table 1)"),
+    },
+    "pipe": {
+        "diameter_m": Key("float", _positive, "pipe diameter D"),
+        "flow_velocity_mps": Key("float", _finite, "flow velocity V_f, along +x"),
+    },
+    "drag": {
+        "water_density_kgpm3": Key("float", _positive, "rho in eq. (1)"),
+        "drag_coefficient": Key("float", _non_negative, "C_d in eq. (1)"),
+        "frontal_area_m2": Key("float", _non_negative, "A in eq. (1)"),
+    },
+    "lqr": {
+        "Q": Key("matrix", _finite, "state weight, 4x4 or its diagonal"),
+        "R": Key("matrix", _finite, "input weight, 3x3 or its diagonal"),
+    },
+    "pid": {
+        "kp": Key("float", _non_negative, "proportional gain, N*m per m/s"),
+        "ki": Key("float", _non_negative, "integral gain, N*m per m"),
+        "kd": Key("float", _non_negative, "derivative gain, N*m per m/s^2"),
+        "derivative_filter_radps": Key("float", _positive, "derivative filter pole N"),
+        "derivative_on": Key("str", _one_of("measurement", "error"), "what is differentiated"),
+        "integrator_limit_Nm": Key("float", _positive, "integrator clamp"),
+    },
+    "control": {
+        "rate_hz": Key("float", _positive, "control rate f_s"),
+        "torque_limit_Nm": Key("float", _positive, "per-wheel torque saturation"),
+    },
+    "ranges": {
+        "angle_rad": Key("float", _positive, "design range of |phi|, |psi|"),
+        "rate_radps": Key("float", _positive, "design range of |phidot|, |psidot|"),
+        "wheel_speed_radps": Key("float", _positive, "design range of |omega_i|"),
+        "velocity_mps": Key("float", _positive, "design range of |V_d|"),
+    },
+    "fixed_point": {
+        "signal_bits": Key("int", _int_range(8, 16), "word length of I/O signals"),
+        "coeff_bits": Key("int", _int_range(8, 32), "word length of coefficients"),
+        "accumulator_bits": Key("int", _int_range(32, 64), "word length of accumulators"),
+        "rounding": Key("str", _one_of("nearest", "floor"), "rounding of every right shift"),
+    },
+}
+
+MATRIX_SIZES = {"Q": 4, "R": 3}
+
+
+@dataclass(frozen=True)
+class Config:
+    """A validated design configuration.
+
+    Attributes
+    ----------
+    values : dict
+        ``section -> key -> value`` with floats, ints and strings as in the
+        TOML, and Q, R expanded to full square lists of lists.
+    source : str
+        Where it came from (a preset name or a file path), for messages.
+    """
+
+    values: dict[str, dict[str, Any]]
+    source: str
+
+    def __getitem__(self, section: str) -> dict[str, Any]:
+        return self.values[section]
+
+    @property
+    def Q(self) -> np.ndarray:
+        return np.array(self.values["lqr"]["Q"], dtype=float)
+
+    @property
+    def R(self) -> np.ndarray:
+        return np.array(self.values["lqr"]["R"], dtype=float)
+
+    def with_rate(self, rate_hz: float) -> "Config":
+        """Return a copy with another control rate, validated like the file."""
+        raw = {s: dict(v) for s, v in self.values.items()}
+        raw["control"]["rate_hz"] = rate_hz
+        return validate(raw, self.source)
+
+
+def _suggest(name: str, choices: list[str]) -> str:
+    close = difflib.get_close_matches(name, choices, n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _coerce(where: str, key: Key, value: Any, name: str) -> Any:
+    if key.kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: must be a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}: must be finite, got {value!r}")
+        return value
+    if key.kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: must be an integer, got {value!r}")
+        return value
+    if key.kind == "str":
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: must be a string, got {value!r}")
+        return value
+    return _coerce_matrix(where, value, MATRIX_SIZES[name])
+
+
+def _coerce_matrix(where: str, value: Any, n: int) -> list[list[float]]:
+    def number(v: Any) -> float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ConfigError(f"{where}: entries must be finite numbers, got {v!r}")
+        return float(v)
+
+    if not isinstance(value, list) or not value:
+        raise ConfigError(f"{where}: must be a list of {n} numbers (the diagonal) or {n} rows of {n}")
+    if all(not isinstance(v, list) for v in value):
+        if len(value) != n:
+            raise ConfigError(f"{where}: the diagonal must have {n} entries, got {len(value)}")
+        diag = [number(v) for v in value]
+        return [[diag[i] if i == j else 0.0 for j in range(n)] for i in range(n)]
+    if len(value) != n or any(not isinstance(r, list) or len(r) != n for r in value):
+        raise ConfigError(f"{where}: must be {n} rows of {n} numbers")
+    return [[number(v) for v in row] for row in value]
+
+
+def validate(raw: dict[str, Any], source: str) -> Config:
+    """Check a parsed TOML document against :data:`SCHEMA`.
+
+    Parameters
+    ----------
+    raw : dict
+        The parsed TOML.
+    source : str
+        A name for messages.
+
+    Returns
+    -------
+    Config
+
+    Raises
+    ------
+    ConfigError
+        On the first unknown key, missing key, wrong type or non-physical
+        value; the message names the key.
+    """
+    values: dict[str, dict[str, Any]] = {}
+    for section in raw:
+        if section not in SCHEMA:
+            raise ConfigError(f"[{section}]: unknown section{_suggest(section, list(SCHEMA))}")
+        if not isinstance(raw[section], dict):
+            raise ConfigError(f"{section}: must be a table [{section}]")
+    for section, keys in SCHEMA.items():
+        given = raw.get(section)
+        if given is None:
+            raise ConfigError(f"[{section}]: missing section")
+        for name in given:
+            if name not in keys:
+                raise ConfigError(f"{section}.{name}: unknown key{_suggest(name, list(keys))}")
+        values[section] = {}
+        for name, key in keys.items():
+            where = f"{section}.{name}"
+            if name not in given:
+                raise ConfigError(f"{where}: missing")
+            value = _coerce(where, key, given[name], name)
+            problem = key.check(value)
+            if problem:
+                raise ConfigError(f"{where}: {problem}, got {value!r}")
+            values[section][name] = value
+    _check_weights(values["lqr"])
+    _check_consistency(values)
+    return Config(values, source)
+
+
+def _check_weights(lqr: dict[str, Any]) -> None:
+    # Eq. (5): Q must be positive semi-definite and R positive definite.
+    for name, definite in (("Q", False), ("R", True)):
+        m = np.array(lqr[name])
+        if not np.allclose(m, m.T):
+            raise ConfigError(f"lqr.{name}: must be symmetric")
+        low = float(np.linalg.eigvalsh(m).min())
+        if definite and low <= 0:
+            raise ConfigError(f"lqr.R: must be positive definite (smallest eigenvalue {low:g})")
+        if not definite and low < -1e-12 * max(1.0, float(np.abs(m).max())):
+            raise ConfigError(f"lqr.Q: must be positive semi-definite (smallest eigenvalue {low:g})")
+
+
+def _check_consistency(v: dict[str, dict[str, Any]]) -> None:
+    if v["pid"]["integrator_limit_Nm"] > v["control"]["torque_limit_Nm"]:
+        raise ConfigError("pid.integrator_limit_Nm: must not exceed control.torque_limit_Nm")
+    if v["fixed_point"]["coeff_bits"] < v["fixed_point"]["signal_bits"]:
+        raise ConfigError("fixed_point.coeff_bits: must be >= fixed_point.signal_bits")
+    speed = v["ranges"]["wheel_speed_radps"] * v["robot"]["wheel_radius_m"]
+    if v["ranges"]["velocity_mps"] > speed:
+        raise ConfigError(
+            f"ranges.velocity_mps: exceeds what the wheel speed range allows "
+            f"({speed:g} m/s by eq. (16)); raise ranges.wheel_speed_radps")
+
+
+def preset_names() -> list[str]:
+    """Names of the built-in presets."""
+    folder = importlib.resources.files("designer.presets")
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def preset_text(name: str) -> str:
+    """The TOML text of a built-in preset."""
+    if name not in preset_names():
+        raise ConfigError(f"preset {name!r} does not exist; choose one of: {', '.join(preset_names())}")
+    return importlib.resources.files("designer.presets").joinpath(f"{name}.toml").read_text()
+
+
+def parse(text: str, source: str) -> Config:
+    """Parse and validate TOML text."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    try:
+        return validate(raw, source)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def load(path: str | Path | None = None, preset: str | None = None) -> Config:
+    """Load a config file, or a preset (``paper`` when neither is given)."""
+    if path is not None:
+        p = Path(path)
+        try:
+            text = p.read_text()
+        except FileNotFoundError:
+            raise ConfigError(f"{p}: no such config file; start one with `pipebot presets paper > {p.name}`") from None
+        except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"{p}: cannot read the config file ({exc.__class__.__name__})") from None
+        return parse(text, str(p))
+    name = preset or "paper"
+    return parse(preset_text(name), f"preset {name}")

@@ -1,0 +1,145 @@
+"""The robot's nonlinear model, eqs. (1)-(4), with the geometry made explicit.
+
+docs/model.md derives every line here. In short: the three wheels touch the
+pipe wall (radius D/2) at azimuths 0, -120 and +120 degrees from the y-axis,
+a distance ``x_c`` behind the robot's centre. Each traction force
+``F_i = tau_i / R`` (eq. 2) acts along the pipe axis x at its contact point,
+whose position rotates with the body by psi about z and phi about y. The
+moments are ``M = p x F``, so ``M_y = p_z F`` and ``M_z = -p_y F``, which is
+the structure of eqs. (3)-(4): ``L cos(theta_3 - phi)`` is the z-coordinate of
+contact 3 after the body turns by phi.
+
+This function is the one source of the dynamics: the linearization, the
+sampled-loop check and the HIL plant all call :func:`derivatives`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from designer.config import Config, ConfigError
+
+# Azimuth of each wheel's contact, measured from +y towards +z (Fig. 1b: three
+# arms at 120 degrees; wheel 1 in plane P1, wheels 2 and 3 seen in plane P2).
+WHEEL_AZIMUTH_RAD = (0.0, -2.0 * math.pi / 3.0, 2.0 * math.pi / 3.0)
+
+# Full plant state: x, v, phi, phidot, psi, psidot.
+STATE_NAMES = ("x_m", "v_mps", "phi_rad", "phidot_radps", "psi_rad", "psidot_radps")
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """Physical parameters of robot, pipe and flow (SI units).
+
+    The fields are Table 1's, plus the drag terms of eq. (1) and the pipe.
+    """
+
+    mass_kg: float
+    Iyy_kgm2: float
+    Izz_kgm2: float
+    arm_length_m: float
+    wheel_radius_m: float
+    diameter_m: float
+    flow_velocity_mps: float
+    water_density_kgpm3: float
+    drag_coefficient: float
+    frontal_area_m2: float
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> "RobotParams":
+        """Collect the model parameters of a validated config."""
+        p = cls(**cfg["robot"], diameter_m=cfg["pipe"]["diameter_m"],
+                flow_velocity_mps=cfg["pipe"]["flow_velocity_mps"], **cfg["drag"])
+        reach = p.diameter_m / 2.0 - p.wheel_radius_m
+        if not 0.0 < reach <= p.arm_length_m:
+            raise ConfigError(
+                f"pipe.diameter_m: an arm of {p.arm_length_m:g} m with wheels of radius "
+                f"{p.wheel_radius_m:g} m fits pipes from {2 * p.wheel_radius_m:g} to "
+                f"{2 * (p.arm_length_m + p.wheel_radius_m):g} m, got {p.diameter_m:g} m")
+        return p
+
+    @property
+    def arm_angle_rad(self) -> float:
+        """Arm angle from the radial direction when the wheel touches the wall.
+
+        ``L_a cos(theta) + R = D/2``: the arm hinges on the robot's axis, the
+        wheel hub sits at its end and the wheel touches the wall (Fig. 2).
+        """
+        return math.acos((self.diameter_m / 2.0 - self.wheel_radius_m) / self.arm_length_m)
+
+    @property
+    def contact_offset_m(self) -> float:
+        """Axial distance ``x_c`` of each contact behind the centre, ``L_a sin(theta)``."""
+        return self.arm_length_m * math.sin(self.arm_angle_rad)
+
+    def contact_points_body(self) -> np.ndarray:
+        """Contact points in the body frame, one row per wheel, metres."""
+        r = self.diameter_m / 2.0
+        return np.array([[-self.contact_offset_m, r * math.cos(a), r * math.sin(a)]
+                         for a in WHEEL_AZIMUTH_RAD])
+
+
+def rotation(phi: float, psi: float) -> np.ndarray:
+    """Body-to-pipe rotation: psi about z, then phi about the body's y."""
+    cf, sf, cp, sp = math.cos(phi), math.sin(phi), math.cos(psi), math.sin(psi)
+    rz = np.array([[cp, -sp, 0.0], [sp, cp, 0.0], [0.0, 0.0, 1.0]])
+    ry = np.array([[cf, 0.0, sf], [0.0, 1.0, 0.0], [-sf, 0.0, cf]])
+    return rz @ ry
+
+
+def drag_force(p: RobotParams, v_mps: float) -> float:
+    """Drag on the robot along +x, newtons.
+
+    Eq. (1) as printed, ``F_d = rho C_d A (V_r - V_f)^2 / 2``, is never
+    negative, so it would push the robot forward whichever way it moves
+    relative to the water. The drag here has the same magnitude and opposes the
+    relative motion: ``F_d = rho C_d A (V_f - V_r) |V_f - V_r| / 2``.
+    """
+    rel = p.flow_velocity_mps - v_mps
+    return 0.5 * p.water_density_kgpm3 * p.drag_coefficient * p.frontal_area_m2 * rel * abs(rel)
+
+
+def tilt_moments(p: RobotParams, phi: float, psi: float, tau_Nm: np.ndarray) -> tuple[float, float]:
+    """Moments ``(M_y, M_z)`` of the traction forces about the centre, N*m.
+
+    Eqs. (3)-(4): each ``F_i = tau_i / R`` acts along the pipe axis at the
+    rotated contact point ``p_i``; ``M = p_i x (F_i, 0, 0)``.
+    """
+    points = rotation(phi, psi) @ p.contact_points_body().T
+    forces = np.asarray(tau_Nm, dtype=float) / p.wheel_radius_m
+    return float(points[2] @ forces), float(-(points[1] @ forces))
+
+
+def derivatives(p: RobotParams, state: np.ndarray, tau_Nm: np.ndarray) -> np.ndarray:
+    """Time derivative of the full state, eqs. (2)-(4).
+
+    Parameters
+    ----------
+    p : RobotParams
+    state : array of 6
+        ``[x, v, phi, phidot, psi, psidot]`` in m, m/s, rad, rad/s.
+    tau_Nm : array of 3
+        Wheel torques ``[tau_1, tau_2, tau_3]``, N*m.
+
+    Returns
+    -------
+    ndarray of 6
+    """
+    _, v, phi, phidot, psi, psidot = state
+    tau = np.asarray(tau_Nm, dtype=float)
+    m_y, m_z = tilt_moments(p, phi, psi, tau)
+    vdot = (tau.sum() / p.wheel_radius_m + drag_force(p, v)) / p.mass_kg  # eq. (2)
+    return np.array([v, vdot, phidot, m_y / p.Iyy_kgm2, psidot, m_z / p.Izz_kgm2])
+
+
+def stabilizing_dynamics(p: RobotParams, xs: np.ndarray, tau_Nm: np.ndarray) -> np.ndarray:
+    """``F(x_s, u)`` of eq. (9): the derivative of ``x_s = [phi, phidot, psi, psidot]``."""
+    full = np.array([0.0, 0.0, *xs])
+    return derivatives(p, full, tau_Nm)[2:]
+
+
+def wheel_speeds(p: RobotParams, v_mps: float) -> np.ndarray:
+    """Wheel angular velocities from the robot velocity, eq. (16), rad/s."""
+    return np.full(3, v_mps / p.wheel_radius_m)

@@ -1,0 +1,1 @@
+"""pipebot hardware-in-the-loop harness: the simulated robot, transports and checks."""
