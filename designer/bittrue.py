@@ -38,7 +38,8 @@ class ControllerState:
     wheels: list[WheelState] = field(default_factory=lambda: [WheelState() for _ in range(3)])
 
 
-def step(d: FixedPointDesign, s: ControllerState, x: list[int], omega: list[int], v_ref: int) -> list[int]:
+def step(d: FixedPointDesign, s: ControllerState, x: list[int], omega: list[int], v_ref: int,
+         trace: dict[str, int] | None = None) -> list[int]:
     """One control step; updates ``s`` in place and returns the raw torques.
 
     Parameters
@@ -51,6 +52,9 @@ def step(d: FixedPointDesign, s: ControllerState, x: list[int], omega: list[int]
         Raw wheel speeds.
     v_ref : int
         Raw velocity set-point.
+    trace : dict, optional
+        If given, receives the largest magnitude of each intermediate, under
+        the names of :func:`designer.fixedpoint.worst_case` (for tests).
 
     Returns
     -------
@@ -67,9 +71,16 @@ def step(d: FixedPointDesign, s: ControllerState, x: list[int], omega: list[int]
         # the previous output hit (anti-windup, with the clamp below).
         if not (w.sat_prev > 0 and inc > 0) and not (w.sat_prev < 0 and inc < 0):
             w.integ = saturate(w.integ + inc, p["i_limit"])
+        prev_deriv = w.deriv
         drive = p["dv"] * (v_ref - w.v_ref_prev) - p["dw"] * (omega[i] - w.omega_prev)
         w.deriv = shift_round(p["a"] * w.deriv, d.a_frac_bits, d.rounding) + drive
         total = lqr + prop + w.integ + w.deriv
+        if trace is not None:
+            seen = {"lqr_sum": lqr, "proportional": prop, "integrator_before_clamp": w.integ + inc,
+                    "derivative_state": w.deriv, "derivative_product": p["a"] * prev_deriv,
+                    "derivative_sum": w.deriv, "output_sum": total}
+            for name, value in seen.items():
+                trace[name] = max(trace.get(name, 0), abs(value))
         tau = shift_round(total, d.out_shift, d.rounding)
         w.sat_prev = 1 if tau > p["tau_limit"] else -1 if tau < -p["tau_limit"] else 0
         taus.append(saturate(tau, p["tau_limit"]))
