@@ -19,7 +19,8 @@ USAGE_ERROR = 2
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="pipebot", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="pipebot", description="From the in-pipe robot's LQR + PID controller to tested fixed-point firmware.")
     parser.add_argument("--version", action="version", version=f"pipebot {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for module in COMMANDS:
