@@ -31,6 +31,10 @@ def summary(d: Design) -> str:
         "",
         f"geometry: D = {cfg['pipe']['diameter_m']:g} m, arm angle {np.degrees(m['arm_angle_rad']):.2f} deg, "
         f"contact offset x_c = {m['contact_offset_m'] * 1000:.1f} mm",
+        "A by linearizing eqs. (3)-(4) numerically (eq. 12), rows:  "
+        + "  ".join("[" + " ".join(f"{v:g}" for v in row) + "]" for row in m["A_numerical"]),
+        "A in closed form, eq. (14), rows:                          "
+        + "  ".join("[" + " ".join(f"{v:g}" for v in row) + "]" for row in m["A_closed_form"]),
         "B by linearizing eqs. (3)-(4) numerically (eq. 13):",
         _matrix(m["B_numerical"]),
         "B in closed form, eq. (15) as read (docs/errata.md E2):",
@@ -59,9 +63,12 @@ def summary(d: Design) -> str:
     worst = max(fx["worst_case_abs"].values())
     lines.append(f"    worst-case intermediate {worst:.3e} of {2.0 ** (fx['formats']['acc']['word_bits'] - 1):.3e} "
                  "(accumulator limit)")
-    err = max((v["abs_error"] for k, v in q["coefficients"].items() if k.startswith("K[")), default=0.0)
+    kerr = [[q["coefficients"][f"K[{i}][{j}]"]["abs_error"] for j in range(4)] for i in range(3)]
+    perr = {k[4:]: v["abs_error"] for k, v in q["coefficients"].items() if k.startswith("pid.")}
     lines += [
-        f"    largest gain quantization error |K_q - K| = {err:.3e}",
+        "    gain quantization error |K_q - K|:",
+        _matrix(kerr, "{:10.2e}"),
+        "    PID coefficient quantization error: " + ", ".join(f"{k} {v:.1e}" for k, v in perr.items()),
         "    torque error bound per step (bit-true vs float): "
         + ", ".join(f"{b * 1e3:.4f}" for b in q["torque_error_bound_Nm"]) + " mN*m",
     ]
