@@ -19,7 +19,8 @@ from designer.qformat import saturate, shift_round
 class WheelState:
     """One wheel's PID memory, all raw.
 
-    ``integ`` and ``deriv`` are accumulator words; ``omega_prev`` and
+    ``integ`` and ``deriv`` are in the accumulator format, stored in 32 bits
+    (clamped to ``i_limit`` and ``d_limit``); ``omega_prev`` and
     ``v_ref_prev`` are the previous inputs (signal words); ``sat_prev`` is
     -1, 0 or +1: which limit the previous torque hit.
     """
@@ -73,7 +74,7 @@ def step(d: FixedPointDesign, s: ControllerState, x: list[int], omega: list[int]
             w.integ = saturate(w.integ + inc, p["i_limit"])
         prev_deriv = w.deriv
         drive = p["dv"] * (v_ref - w.v_ref_prev) - p["dw"] * (omega[i] - w.omega_prev)
-        w.deriv = shift_round(p["a"] * w.deriv, d.a_frac_bits, d.rounding) + drive
+        w.deriv = saturate(shift_round(p["a"] * w.deriv, d.a_frac_bits, d.rounding) + drive, p["d_limit"])
         total = lqr + prop + w.integ + w.deriv
         if trace is not None:
             seen = {"lqr_sum": lqr, "proportional": prop, "integrator_before_clamp": w.integ + inc,

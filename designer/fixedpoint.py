@@ -6,7 +6,7 @@ wheel i, in one accumulator format ``Q(acc_bits, f_a)``:
     L_i  = sum_j G[i][j] * x_j                      LQR, eq. (6): u = -K x_s
     P_i  = GPV * v_d - GPW * w_i                     K_p e,  e = V_d - R w_i
     I_i  = clamp(I_i + GIV * v_d - GIW * w_i)        K_i T_s e (backward Euler)
-    D_i  = (GA * D_i >> f_g) + GDV * dv_d - GDW * dw_i   derivative, filtered
+    D_i  = clamp((GA * D_i >> f_g) + GDV * dv_d - GDW * dw_i)   derivative, filtered
     tau_i = sat((L_i + P_i + I_i + D_i) >> (f_a - f_tau))
 
 where every input is a raw signal word and every G.. is a coefficient word
@@ -17,6 +17,12 @@ accumulator's format, so the sum needs no alignment shifts.
 intermediate can leave the accumulator for *any* raw inputs (the whole signal
 word, not only the design range) and any reachable state. That is a worst-case
 proof, not a sampled one: :func:`worst_case` lists each bound.
+
+The two states ``I_i`` and ``D_i`` are stored in 32-bit words, so their clamps
+``i_limit`` and ``d_limit`` must be below 2**31. ``d_limit`` is the proven
+bound of the filter state, so its clamp never acts on a designed controller;
+it is there so that the C core has no overflow for *any* coefficients of its
+declared types (a 32-bit coefficient times a 32-bit state is below 2**62).
 """
 from __future__ import annotations
 
@@ -30,6 +36,7 @@ from designer.pid import PidCoefficients
 from designer.qformat import QFormat, format_for_range
 
 STATE_INPUTS = ("phi", "phidot", "psi", "psidot")
+STATE_WORD_MAX = (1 << 31) - 1  # I_i and D_i are int32 in the core
 
 
 @dataclass(frozen=True)
@@ -143,8 +150,9 @@ def _build(cfg: Config, K: np.ndarray, c: PidCoefficients, sig: dict[str, QForma
     design = FixedPointDesign({**sig, "acc": acc}, lqr, pid, f_g, fp["rounding"],
                               c.on_measurement, wc)
     bounds = worst_case(design, ws)
-    if max(bounds.values()) > acc.raw_max:
+    if max(bounds.values()) > acc.raw_max or max(i_limit, bounds["derivative_state"]) > STATE_WORD_MAX:
         return None
+    pid["d_limit"] = bounds["derivative_state"]
     return FixedPointDesign(design.formats, lqr, pid, f_g, fp["rounding"], c.on_measurement, wc, bounds)
 
 

@@ -8,7 +8,7 @@ import math
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from designer import bittrue, config
+from designer import bittrue, config, fixedpoint
 from designer.design import make_design
 from designer.errors import DesignError
 from designer.qformat import QFormat, format_for_range, saturate, shift_round
@@ -47,11 +47,13 @@ def test_every_coefficient_fits_its_word(paper_design):
     assert all(abs(v) <= cmax for k, v in fx.pid.items() if k not in ("i_limit",))
 
 
-def test_worst_case_bounds_fit_the_accumulator(paper_design):
+def test_worst_case_bounds_fit_the_accumulator_and_state_words(paper_config, paper_design):
     fx = paper_design.fixed
     assert max(fx.bounds.values()) <= fx.formats["acc"].raw_max
+    assert max(fx.pid["i_limit"], fx.pid["d_limit"]) <= 2**31 - 1
     # and the choice is the largest such: one more fraction bit would overflow or not fit
-    assert fx.acc_frac == 26
+    sig = fixedpoint.signal_formats(paper_config)
+    assert fixedpoint._build(paper_config, paper_design.lqr.K, paper_design.pid, sig, fx.acc_frac + 1) is None
 
 
 def _extremes(fmt):
