@@ -34,9 +34,14 @@ class WheelState:
 
 @dataclass
 class ControllerState:
-    """The whole controller memory: three wheels."""
+    """The whole controller memory: three wheels.
+
+    ``primed`` is False after a reset: the first step then takes its own
+    inputs as the previous ones, so a restart does not kick the derivative.
+    """
 
     wheels: list[WheelState] = field(default_factory=lambda: [WheelState() for _ in range(3)])
+    primed: bool = False
 
 
 def step(d: FixedPointDesign, s: ControllerState, x: list[int], omega: list[int], v_ref: int,
@@ -64,6 +69,10 @@ def step(d: FixedPointDesign, s: ControllerState, x: list[int], omega: list[int]
     """
     p = d.pid
     taus = []
+    if not s.primed:
+        for i, w in enumerate(s.wheels):
+            w.omega_prev, w.v_ref_prev = omega[i], v_ref
+        s.primed = True
     for i, w in enumerate(s.wheels):
         lqr = sum(g * xj for g, xj in zip(d.lqr[i], x))
         prop = p["pv"] * v_ref - p["pw"] * omega[i]

@@ -97,6 +97,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "accumulator_bits": Key("int", _int_range(32, 64), "word length of accumulators"),
         "rounding": Key("str", _one_of("nearest", "floor"), "rounding of every right shift"),
     },
+    "firmware": {
+        "watchdog_periods": Key("int", _int_range(1, 1000), "control periods without a sensor frame before SAFE"),
+        "link_timeout_ms": Key("int", _int_range(1, 60000), "wall-clock silence before the host firmware goes SAFE"),
+    },
 }
 
 MATRIX_SIZES = {"Q": 4, "R": 3}

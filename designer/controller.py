@@ -26,7 +26,10 @@ class FloatWheelState:
 
 @dataclass
 class FloatControllerState:
+    """Three wheels; ``primed`` as in :class:`designer.bittrue.ControllerState`."""
+
     wheels: list[FloatWheelState] = field(default_factory=lambda: [FloatWheelState() for _ in range(3)])
+    primed: bool = False
 
 
 def step(K: np.ndarray, c: PidCoefficients, radius_m: float, torque_limit: float,
@@ -52,6 +55,10 @@ def step(K: np.ndarray, c: PidCoefficients, radius_m: float, torque_limit: float
     """
     u_lqr = -K @ np.asarray(x, dtype=float)
     out = np.empty(3)
+    if not s.primed:
+        for i, w in enumerate(s.wheels):
+            w.omega_prev, w.v_ref_prev = float(omega[i]), v_ref
+        s.primed = True
     for i, w in enumerate(s.wheels):
         e = v_ref - radius_m * omega[i]
         inc = c.ki_ts * e

@@ -24,10 +24,10 @@ def compare(design, x, omega, v_ref, wheels):
     fx = design.fixed
     f = fx.formats
     acc_lsb = 2.0 ** -fx.acc_frac
-    s_q = bittrue.ControllerState([bittrue.WheelState(*w) for w in wheels])
+    s_q = bittrue.ControllerState([bittrue.WheelState(*w) for w in wheels], primed=True)
     s_f = controller.FloatControllerState([
         controller.FloatWheelState(i * acc_lsb, d * acc_lsb, f["omega"].to_real(wp), f["v_ref"].to_real(vp), sp)
-        for i, d, wp, vp, sp in wheels])
+        for i, d, wp, vp, sp in wheels], primed=True)
     tau_q = bittrue.step(fx, s_q, x, omega, v_ref)
     tau_f = controller.step(design.lqr.K, design.pid, design.params.wheel_radius_m,
                             design.doc["pid"]["torque_limit_Nm"], s_f,

@@ -42,7 +42,7 @@ def test_velocity_loop_matrix_matches_the_controller_in_closed_loop(paper_config
     radius, mass = paper_design.params.wheel_radius_m, paper_design.params.mass_kg
     g = 3.0 / (mass * radius)
     m = velocity_loop_matrix(c, g)
-    state = np.array([0.01, 0.0, 0.0, 0.0])  # V_0 = 1 cm/s, set-point 0, omega_prev = 0
+    state = np.array([0.01, 0.0, 0.0, 0.01])  # V_0 = 1 cm/s, set-point 0; the first step primes V_-1 = V_0
     s, v = FloatControllerState(), 0.01
     for _ in range(200):
         tau = step(np.zeros((3, 4)), c, radius, 1e9, s, np.zeros(4), np.full(3, v / radius), 0.0)
