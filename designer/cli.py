@@ -9,10 +9,10 @@ import argparse
 import sys
 
 from designer import __version__
-from designer.commands import design, presets
+from designer.commands import design, generate, presets
 from designer.errors import UserError
 
-COMMANDS = (design, presets)
+COMMANDS = (design, generate, presets)
 
 # The exit status of a user error.
 USAGE_ERROR = 2

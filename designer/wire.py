@@ -74,7 +74,7 @@ class Message:
 
 def _scaled(name: str, byte: int, fmt: dict[str, Any], range_abs: float, unit: str, comment: str) -> Signal:
     """A signed 16-bit signal in a design format, limited to its design range."""
-    lsb = fmt["lsb"]
+    lsb = 2.0 ** -fmt["frac_bits"]  # exact; design.json's "lsb" is rounded for reading
     raw = min(int(range_abs / lsb), (1 << (fmt["word_bits"] - 1)) - 1)
     return Signal(name, byte, 16, True, lsb, -raw, raw, unit, f"{comment}; {fmt['name']}")
 

@@ -2,13 +2,13 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
 from designer import config
 from designer.errors import UserError
 from designer.design import canonical_json, make_design
+from designer.fileio import write_atomic
 from designer.report import summary
 
 
@@ -35,14 +35,6 @@ def load_config(args: argparse.Namespace) -> config.Config:
     return cfg
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file, so a failure never leaves half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def run(args: argparse.Namespace) -> int:
     design = make_design(load_config(args), discrete=args.discrete)
     text = canonical_json(design.doc)
@@ -50,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         write_atomic(out, text)
     except OSError as exc:
-        raise UserError(f"-o {args.output}: cannot write design.json ({exc.strerror})") from None
+        raise UserError(f"-o {args.output}: cannot write design.json ({exc.strerror or exc.__class__.__name__})") from None
     if args.json:
         sys.stdout.write(text)
     else:

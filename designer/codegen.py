@@ -1,0 +1,138 @@
+"""Rendering: design.json -> C headers, the C message codec and the DBC.
+
+acados-style: the templates in templates/ carry numbers and dimensions only;
+:func:`context` turns design.json into the names and values they print, and
+the algorithm stays in the hand-written core (firmware/core). Rendering is a
+pure function of design.json: no date, no path, no environment, so the same
+design gives byte-identical files.
+"""
+from __future__ import annotations
+
+import importlib.resources
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import jinja2
+
+from designer import wire
+from designer.design import short_hash
+
+# What `pipebot generate` writes, and from which template.
+OUTPUTS = {
+    "pb_design.h": "pb_design.h.j2",
+    "pb_messages.h": "pb_messages.h.j2",
+    "pb_messages.c": "pb_messages.c.j2",
+    "pipebot.dbc": "pipebot.dbc.j2",
+}
+
+
+@dataclass(frozen=True)
+class Macro:
+    """One ``#define``: name, C value, and the comment with real value and unit."""
+
+    name: str
+    value: str
+    comment: str
+
+
+def _num(x: float) -> str:
+    """Shortest text that reads back as the same float; integers without a point."""
+    return str(int(x)) if float(x).is_integer() else repr(float(x))
+
+
+def environment() -> jinja2.Environment:
+    """The Jinja2 environment over templates/: undefined variables are errors."""
+    env = jinja2.Environment(
+        loader=jinja2.FileSystemLoader(str(template_dir())),
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+        keep_trailing_newline=True,
+        autoescape=False,
+    )
+    env.filters["num"] = _num
+    return env
+
+
+def template_dir() -> Path:
+    """templates/, installed as the package data ``pipebot_templates`` or beside designer/ in a checkout."""
+    return Path(str(importlib.resources.files("pipebot_templates")))
+
+
+def _q(value: float, quantized: float, unit: str) -> str:
+    return f"{value:.10g} {unit}, quantization error {abs(quantized - value):.2e}"
+
+
+def context(doc: dict[str, Any]) -> dict[str, Any]:
+    """Everything the templates print, from design.json alone."""
+    fx = doc["fixed_point"]
+    f = fx["formats"]
+    cfg = doc["inputs"]["config"]
+    coeffs = doc["quantization"]["coefficients"]
+    pid = fx["pid_coefficients"]
+    rate = doc["sampled"]["rate_hz"]
+    f_a = f["acc"]["frac_bits"]
+
+    timing = [
+        Macro("PB_CONTROL_RATE_HZ", f"{round(rate)}u", f"{rate:g} Hz control rate"),
+        Macro("PB_CONTROL_PERIOD_US", f"{round(1e6 / rate)}u", f"T_s = {1e3 / rate:g} ms"),
+    ]
+    formats = []
+    for name in ("phi", "phidot", "psi", "psidot", "omega", "v_ref", "tau", "acc"):
+        q = f[name]
+        formats.append(Macro(f"PB_{name.upper()}_FRAC", f"{q['frac_bits']}u",
+                             f"{q['name']}, {q['word_bits']}-bit, lsb {q['lsb']:.6g}, max {q['max']:.6g}"))
+    states = ("phi", "phidot", "psi", "psidot")
+    units = ("N*m/rad", "N*m/(rad/s)", "N*m/rad", "N*m/(rad/s)")
+    lqr = []
+    for i in range(3):
+        for j in range(4):
+            c = coeffs[f"K[{i}][{j}]"]
+            lqr.append(Macro(f"PB_LQR_G{i}{j}", f"({fx['lqr_coefficients'][i][j]})",
+                             f"-K[{i}][{j}] = {_q(c['real'], c['quantized'], units[j])}, Q{f_a - f[states[j]]['frac_bits']}"))
+    pid_units = {"pv": ("K_p", "N*m/(m/s)"), "pw": ("K_p R", "N*m/(rad/s)"), "iv": ("K_i T_s", "N*m/(m/s)"),
+                 "iw": ("K_i T_s R", "N*m/(rad/s)"), "dv": ("K_d/(T_f+T_s) on error", "N*m/(m/s)"),
+                 "dw": ("K_d R/(T_f+T_s)", "N*m/(rad/s)")}
+    pid_m = []
+    for key, (formula, unit) in pid_units.items():
+        c = coeffs[f"pid.{key}"]
+        pid_m.append(Macro(f"PB_PID_{key.upper()}", f"({pid[key]})", f"{formula} = {_q(c['real'], c['quantized'], unit)}"))
+    a = coeffs["pid.a"]
+    pid_m += [
+        Macro("PB_PID_A", f"({pid['a']})", f"T_f/(T_f+T_s) = {_q(a['real'], a['quantized'], '(1)')}"),
+        Macro("PB_PID_A_FRAC", f"{fx['a_frac_bits']}u", "fraction bits of PB_PID_A"),
+        Macro("PB_PID_I_LIMIT", f"({pid['i_limit']})", f"|I| <= {cfg['pid']['integrator_limit_Nm']:g} N*m, Q(f_a)"),
+        Macro("PB_PID_D_LIMIT", f"({pid['d_limit']})", f"|D| <= {pid['d_limit'] * 2.0 ** -f_a:.6g} N*m (proven bound), Q(f_a)"),
+        Macro("PB_TAU_LIMIT", f"({pid['tau_limit']})", f"|tau| <= {pid['tau_limit'] * f['tau']['lsb']:.6g} N*m "
+              f"(configured {cfg['control']['torque_limit_Nm']:g}), raw"),
+        Macro("PB_OUT_SHIFT", f"{fx['out_shift']}u", "f_a - f_tau"),
+        Macro("PB_ROUND_NEAREST", "1u" if fx["rounding"] == "nearest" else "0u", f"rounding: {fx['rounding']}"),
+        Macro("PB_DERIV_ON_MEASUREMENT", "1u" if fx["derivative_on_measurement"] else "0u",
+              f"derivative on {cfg['pid']['derivative_on']}"),
+    ]
+    fw = cfg["firmware"]
+    supervisor = [
+        Macro("PB_WATCHDOG_PERIODS", f"{fw['watchdog_periods']}u",
+              f"{fw['watchdog_periods']} periods ({fw['watchdog_periods'] * 1e3 / rate:g} ms) without a sensor stream -> SAFE"),
+        Macro("PB_LINK_TIMEOUT_MS", f"{fw['link_timeout_ms']}u", "host port: wall-clock silence -> SAFE"),
+        Macro("PB_ANGLE_RAW_LIMIT", f"({wire.by_name(doc)['IMU'].signals[0].raw_max})",
+              f"|phi|, |psi| <= {cfg['ranges']['angle_rad']:g} rad, the design range; beyond it -> FAULT"),
+    ]
+    return {
+        "generator": doc["generator"],
+        "design_hash": doc["design_hash"],
+        "design_hash32": short_hash(doc["design_hash"]),
+        "source": doc["inputs"]["source"],
+        "lqr_method": doc["lqr"]["method"],
+        "rate_hz": f"{rate:g}",
+        "timing": timing, "formats": formats, "lqr": lqr, "pid": pid_m, "supervisor": supervisor,
+        "messages": wire.messages(doc),
+    }
+
+
+def render(doc: dict[str, Any]) -> dict[str, str]:
+    """All generated files as ``name -> text``."""
+    env = environment()
+    ctx = context(doc)
+    return {name: env.get_template(tpl).render(**ctx) for name, tpl in OUTPUTS.items()}

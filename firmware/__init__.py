@@ -1,0 +1,1 @@
+"""Package data: the firmware sources that pipebot build compiles (see firmware/Makefile)."""

@@ -1,0 +1,1 @@
+"""Package data: the Jinja2 templates that pipebot generate renders (see designer/codegen.py)."""
