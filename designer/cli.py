@@ -9,10 +9,10 @@ import argparse
 import sys
 
 from designer import __version__
-from designer.commands import design, generate, presets
+from designer.commands import build, design, generate, presets
 from designer.errors import UserError
 
-COMMANDS = (design, generate, presets)
+COMMANDS = (design, generate, build, presets)
 
 # The exit status of a user error.
 USAGE_ERROR = 2

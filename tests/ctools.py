@@ -138,3 +138,30 @@ def sanitizers_work(cc: str, workdir: Path) -> bool:
         return run(exe, timeout=30.0).returncode == 0
     except (CompileError, subprocess.TimeoutExpired):
         return False
+
+
+SUMMARY_LINE = r"^(\d+) passed, (\d+) failed$"
+
+
+def expected_test_count(program: Path) -> int:
+    """How many tests a pb_test.h program runs: one ``PB_RUN(name);`` line each."""
+    import re
+
+    return len(re.findall(r"^\s*PB_RUN\(\w+\);", Path(program).read_text(), re.M))
+
+
+def assert_all_passed(proc: subprocess.CompletedProcess[bytes], program: Path) -> int:
+    """Assert a pb_test.h program exited 0 with every one of its tests passed; return the count."""
+    import re
+
+    out = proc.stdout.decode()
+    lines = out.splitlines()
+    assert proc.returncode == 0, f"exit {proc.returncode}\n{out}{proc.stderr.decode()}"
+    assert lines, "the test program printed nothing"
+    m = re.match(SUMMARY_LINE, lines[-1])
+    assert m, f"last line is not 'N passed, M failed': {lines[-1]!r}"
+    expected = expected_test_count(program)
+    assert (int(m.group(1)), int(m.group(2))) == (expected, 0), out
+    results = [ln for ln in lines[:-1] if ln.startswith(("PASS ", "FAIL "))]
+    assert len(results) == expected and all(r.startswith("PASS ") for r in results), out
+    return expected

@@ -1,0 +1,77 @@
+"""Building the firmware: regenerate when the design changed, then make.
+
+Used by ``pipebot build``, the tests and the HIL harness, so that all of
+them compile exactly the same way (firmware/Makefile).
+"""
+from __future__ import annotations
+
+import importlib.resources
+import os
+import re
+import shutil
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from designer.commands.generate import generate
+from designer.errors import UserError
+
+MAKE_TIMEOUT_S = 300.0
+_HASH_LINE = re.compile(r'#define PB_DESIGN_HASH "([0-9a-f]{64})"')
+
+
+@dataclass(frozen=True)
+class Artifacts:
+    """What a build produced."""
+
+    host_program: Path
+    sil_library: Path
+    generated: Path
+    regenerated: bool
+
+
+def firmware_dir() -> Path:
+    """The firmware sources (installed as ``pipebot_firmware``)."""
+    return Path(str(importlib.resources.files("pipebot_firmware")))
+
+
+def generated_hash(gen_dir: Path) -> str | None:
+    """The design hash that the generated header in ``gen_dir`` was rendered from."""
+    try:
+        match = _HASH_LINE.search((gen_dir / "pb_design.h").read_text())
+    except OSError:
+        return None
+    return match.group(1) if match else None
+
+
+def build_firmware(doc: dict[str, Any], build_dir: str | Path = "build", cc: str = "gcc",
+                   targets: tuple[str, ...] = ("host", "sil")) -> Artifacts:
+    """Regenerate ``build_dir/generated`` if it is not from ``doc``, then run make.
+
+    Raises
+    ------
+    UserError
+        When the compiler is missing or the build fails (the message carries
+        the compiler's last lines).
+    """
+    build = Path(build_dir).resolve()
+    gen = build / "generated"
+    regenerated = generated_hash(gen) != doc["design_hash"]
+    if regenerated:
+        generate(doc, gen)
+    if shutil.which(cc) is None:
+        raise UserError(f"--cc {cc}: no such compiler on PATH; install it or choose gcc/clang")
+    if shutil.which("make") is None:
+        raise UserError("make is not installed; `apt-get install make`")
+    out = build / f"fw-{Path(cc).name}"
+    env = {k: v for k, v in os.environ.items() if k not in ("CFLAGS", "CPPFLAGS")}
+    cmd = ["make", "-s", "-C", str(firmware_dir()), f"BUILD={build}", f"GEN={gen}", f"OUT={out}", f"CC={cc}", *targets]
+    try:
+        result = subprocess.run(cmd, capture_output=True, text=True, timeout=MAKE_TIMEOUT_S, env=env)
+    except subprocess.TimeoutExpired:
+        raise UserError(f"the firmware build took longer than {MAKE_TIMEOUT_S:g} s and was stopped") from None
+    if result.returncode != 0:
+        tail = " | ".join((result.stderr or result.stdout).strip().splitlines()[-3:])
+        raise UserError(f"the firmware build failed with {cc}: {tail}")
+    return Artifacts(out / "pipebot-fw", out / "libpipebot_sil.so", gen, regenerated)
