@@ -14,7 +14,9 @@ sampled-loop check and the HIL plant all call :func:`derivatives`.
 """
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,7 +62,7 @@ class RobotParams:
                 f"{2 * (p.arm_length_m + p.wheel_radius_m):g} m, got {p.diameter_m:g} m")
         return p
 
-    @property
+    @functools.cached_property
     def arm_angle_rad(self) -> float:
         """Arm angle from the radial direction when the wheel touches the wall.
 
@@ -69,16 +71,20 @@ class RobotParams:
         """
         return math.acos((self.diameter_m / 2.0 - self.wheel_radius_m) / self.arm_length_m)
 
-    @property
+    @functools.cached_property
     def contact_offset_m(self) -> float:
         """Axial distance ``x_c`` of each contact behind the centre, ``L_a sin(theta)``."""
         return self.arm_length_m * math.sin(self.arm_angle_rad)
 
-    def contact_points_body(self) -> np.ndarray:
-        """Contact points in the body frame, one row per wheel, metres."""
+    @functools.cached_property
+    def contact_points(self) -> tuple[tuple[float, float, float], ...]:
+        """Contact points in the body frame, one ``(x, y, z)`` per wheel, metres."""
         r = self.diameter_m / 2.0
-        return np.array([[-self.contact_offset_m, r * math.cos(a), r * math.sin(a)]
-                         for a in WHEEL_AZIMUTH_RAD])
+        return tuple((-self.contact_offset_m, r * math.cos(a), r * math.sin(a)) for a in WHEEL_AZIMUTH_RAD)
+
+    def contact_points_body(self) -> np.ndarray:
+        """:attr:`contact_points` as a (3, 3) array."""
+        return np.array(self.contact_points)
 
 
 def rotation(phi: float, psi: float) -> np.ndarray:
@@ -101,15 +107,27 @@ def drag_force(p: RobotParams, v_mps: float) -> float:
     return 0.5 * p.water_density_kgpm3 * p.drag_coefficient * p.frontal_area_m2 * rel * abs(rel)
 
 
-def tilt_moments(p: RobotParams, phi: float, psi: float, tau_Nm: np.ndarray) -> tuple[float, float]:
+def tilt_moments(p: RobotParams, phi: float, psi: float, tau_Nm: Sequence[float]) -> tuple[float, float]:
     """Moments ``(M_y, M_z)`` of the traction forces about the centre, N*m.
 
     Eqs. (3)-(4): each ``F_i = tau_i / R`` acts along the pipe axis at the
-    rotated contact point ``p_i``; ``M = p_i x (F_i, 0, 0)``.
+    rotated contact point ``R(phi, psi) p_i``; ``M = p x (F_i, 0, 0)`` gives
+    ``M_y = sum z_i F_i`` and ``M_z = -sum y_i F_i``. Written out with the
+    rotation expanded (every contact has ``p_x = -x_c``), which is what the
+    HIL plant evaluates 40 times per control period; tests/test_model.py
+    checks it against the matrix form.
     """
-    points = rotation(phi, psi) @ p.contact_points_body().T
-    forces = np.asarray(tau_Nm, dtype=float) / p.wheel_radius_m
-    return float(points[2] @ forces), float(-(points[1] @ forces))
+    sf, cf, sp, cp = math.sin(phi), math.cos(phi), math.sin(psi), math.cos(psi)
+    xc = p.contact_offset_m
+    inv_r = 1.0 / p.wheel_radius_m
+    m_y = m_z = 0.0
+    for (_, py, pz), tau in zip(p.contact_points, tau_Nm):
+        f = tau * inv_r
+        x_ry = -xc * cf + pz * sf          # after R_y(phi)
+        z_ry = xc * sf + pz * cf
+        m_y += z_ry * f                    # z is unchanged by R_z(psi)
+        m_z -= (sp * x_ry + cp * py) * f   # y after R_z(psi)
+    return m_y, m_z
 
 
 def derivatives(p: RobotParams, state: np.ndarray, tau_Nm: np.ndarray) -> np.ndarray:
@@ -128,9 +146,9 @@ def derivatives(p: RobotParams, state: np.ndarray, tau_Nm: np.ndarray) -> np.nda
     ndarray of 6
     """
     _, v, phi, phidot, psi, psidot = state
-    tau = np.asarray(tau_Nm, dtype=float)
+    tau = [float(t) for t in tau_Nm]
     m_y, m_z = tilt_moments(p, phi, psi, tau)
-    vdot = (tau.sum() / p.wheel_radius_m + drag_force(p, v)) / p.mass_kg  # eq. (2)
+    vdot = ((tau[0] + tau[1] + tau[2]) / p.wheel_radius_m + drag_force(p, v)) / p.mass_kg  # eq. (2)
     return np.array([v, vdot, phidot, m_y / p.Iyy_kgm2, psidot, m_z / p.Izz_kgm2])
 
 

@@ -6,7 +6,7 @@ import math
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
-from designer.model import RobotParams, derivatives, drag_force, tilt_moments, wheel_speeds
+from designer.model import RobotParams, derivatives, drag_force, rotation, tilt_moments, wheel_speeds
 
 angles = st.floats(-0.6, 0.6)
 
@@ -77,3 +77,17 @@ def test_wheel_speed_is_eq16(paper_config):
 def test_published_gain_rows_cancel_in_the_axial_force(paper_design):
     """The stabilizer's three torques sum to zero, so it does not fight the velocity loop."""
     np.testing.assert_allclose(paper_design.lqr.K.sum(axis=0), 0.0, atol=1e-9)
+
+
+@settings(max_examples=100, deadline=None)
+@given(angles, angles, st.lists(st.floats(-10, 10), min_size=3, max_size=3))
+def test_expanded_moments_equal_the_rotation_matrix_cross_product(paper_config, phi, psi, tau):
+    """tilt_moments writes the rotation out by hand; here it is done with matrices."""
+    p = RobotParams.from_config(paper_config)
+    points = rotation(phi, psi) @ p.contact_points_body().T
+    forces = np.array([[t / p.wheel_radius_m, 0.0, 0.0] for t in tau])
+    m = sum(np.cross(points[:, i], forces[i]) for i in range(3))
+    m_y, m_z = tilt_moments(p, phi, psi, np.array(tau))
+    assert math.isclose(m_y, m[1], rel_tol=1e-9, abs_tol=1e-12)
+    assert math.isclose(m_z, m[2], rel_tol=1e-9, abs_tol=1e-12)
+    assert abs(m[0]) < 1e-9  # axial forces have no moment about the axis
