@@ -1,0 +1,175 @@
+"""Links between the harness and the firmware: sil, serial, can.
+
+Every link moves the same wire messages, ``(can_id, data)``; only the path
+differs (DESIGN.md, "Transports"):
+
+- :class:`SilLink`: the SIL library in this process, no link at all;
+- :class:`SerialLink`: pyserial on any port name or URL, with the COBS/CRC
+  framing of firmware/codec/pb_serial_frame.h (hil/framing.py);
+- :class:`CanLink`: any python-can bus (the socketcand hub, SocketCAN, a
+  real adapter).
+
+``recv`` waits at most ``timeout`` seconds and returns None when nothing came:
+no wait anywhere is unbounded.
+"""
+from __future__ import annotations
+
+import collections
+import time
+from pathlib import Path
+from typing import Protocol
+
+import can
+
+from hil.framing import FrameParser, encode_frame
+from hil.sil import SilApp
+
+Msg = tuple[int, bytes]
+
+
+class Link(Protocol):
+    """What the runner needs of a transport."""
+
+    name: str
+
+    def send(self, can_id: int, data: bytes) -> None: ...
+
+    def recv(self, timeout: float) -> Msg | None: ...
+
+    def close(self) -> None: ...
+
+
+class LinkError(RuntimeError):
+    """The link broke (port closed, bus error); the message says which."""
+
+
+class SilLink:
+    """The firmware application stepped in-process: answers are ready at once."""
+
+    name = "sil"
+
+    def __init__(self, app: SilApp) -> None:
+        self._app = app
+        self._rx: collections.deque[Msg] = collections.deque()
+
+    def send(self, can_id: int, data: bytes) -> None:
+        self._rx.extend(self._app.on_message(can_id, data))
+
+    def recv(self, timeout: float) -> Msg | None:
+        return self._rx.popleft() if self._rx else None
+
+    def close(self) -> None:
+        self._rx.clear()
+
+
+class SerialLink:
+    """Wire messages in COBS/CRC frames over a pyserial port.
+
+    Parameters
+    ----------
+    port : serial.Serial
+        An open port (``serial.serial_for_url`` accepts names and URLs).
+    can_id_of_serial : dict
+        ``msg_id -> can_id`` for the messages of the DBC.
+    frame_log : path, optional
+        Every frame sent and received is appended as ``t_s dir hex`` lines
+        (:func:`read_frame_log` reads them back).
+    """
+
+    name = "serial"
+
+    def __init__(self, port, can_id_of_serial: dict[int, int], frame_log: Path | None = None) -> None:
+        self._port = port
+        self._ids = can_id_of_serial
+        self._parser = FrameParser()
+        self._rx: collections.deque[Msg] = collections.deque()
+        self._seq = 0
+        self._t0 = time.monotonic()
+        self._log = open(frame_log, "w", buffering=1 << 16) if frame_log else None
+
+    def _note(self, direction: str, frame: bytes) -> None:
+        if self._log:
+            self._log.write(f"{time.monotonic() - self._t0:.6f} {direction} {frame.hex()}\n")
+
+    def send(self, can_id: int, data: bytes) -> None:
+        frame = encode_frame(can_id & 0xFF, self._seq, data)
+        self._seq = (self._seq + 1) & 0xFF
+        self._note("tx", frame)
+        try:
+            self._port.write(frame)
+        except OSError as exc:
+            raise LinkError(f"serial write failed: {exc}") from None
+
+    def recv(self, timeout: float) -> Msg | None:
+        deadline = time.monotonic() + timeout
+        while not self._rx:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            self._port.timeout = left
+            try:
+                chunk = self._port.read(max(1, self._port.in_waiting))
+            except OSError as exc:
+                raise LinkError(f"serial read failed: {exc}") from None
+            if not chunk:
+                return None
+            for frame in self._parser.feed(chunk):
+                can_id = self._ids.get(frame.msg_id)
+                if can_id is not None:
+                    self._note("rx", encode_frame(frame.msg_id, frame.seq, frame.data))
+                    self._rx.append((can_id, bytes(frame.data)))
+        return self._rx.popleft()
+
+    @property
+    def dropped(self) -> dict[str, int]:
+        """Frames from the firmware that the parser dropped, by reason."""
+        return self._parser.counters.as_dict()
+
+    def close(self) -> None:
+        try:
+            self._port.close()
+        finally:
+            if self._log:
+                self._log.close()
+
+
+def read_frame_log(path: str | Path) -> list[tuple[float, str, bytes]]:
+    """Read a serial frame log back: ``(t_s, "tx"|"rx", frame bytes)`` per line."""
+    out = []
+    for line in Path(path).read_text().splitlines():
+        t, direction, hexdata = line.split()
+        out.append((float(t), direction, bytes.fromhex(hexdata)))
+    return out
+
+
+class CanLink:
+    """Wire messages as classic CAN frames (11-bit ids) on a python-can bus."""
+
+    name = "can"
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self._bus = bus
+
+    def send(self, can_id: int, data: bytes) -> None:
+        try:
+            self._bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False), timeout=1.0)
+        except can.CanError as exc:
+            raise LinkError(f"CAN send failed: {exc}") from None
+
+    def recv(self, timeout: float) -> Msg | None:
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            try:
+                msg = self._bus.recv(timeout=left)
+            except can.CanError as exc:
+                raise LinkError(f"CAN receive failed: {exc}") from None
+            if msg is None:
+                return None
+            if not msg.is_error_frame and not msg.is_remote_frame:
+                return msg.arbitration_id, bytes(msg.data)
+
+    def close(self) -> None:
+        self._bus.shutdown()
