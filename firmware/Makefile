@@ -8,7 +8,10 @@
 
 BUILD ?= ../build
 GEN ?= $(BUILD)/generated
-CC ?= gcc
+# GNU make defines CC=cc by default; pipebot's default is gcc.
+ifeq ($(origin CC),default)
+CC := gcc
+endif
 OUT ?= $(BUILD)/fw-$(notdir $(CC))
 
 WARN := -std=c11 -Wall -Wextra -Wpedantic -Wconversion -Wshadow -Werror

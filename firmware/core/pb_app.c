@@ -1,0 +1,336 @@
+/*
+ * pb_app.c - the firmware application; behaviour documented in pb_app.h.
+ */
+#include "pb_app.h"
+
+#include <stddef.h>
+#include <string.h>
+
+#include "pb_design.h"
+#include "pb_messages.h"
+
+/* The supervisor's enums are the STATUS value tables of the DBC. */
+_Static_assert(PB_SUP_INIT == PB_STATUS_STATE_INIT && PB_SUP_RUN == PB_STATUS_STATE_RUN
+                   && PB_SUP_SAFE == PB_STATUS_STATE_SAFE && PB_SUP_FAULT == PB_STATUS_STATE_FAULT,
+               "supervisor states differ from STATUS.STATE");
+_Static_assert(PB_SUP_REASON_NONE == PB_STATUS_REASON_NONE
+                   && PB_SUP_REASON_IMU_TIMEOUT == PB_STATUS_REASON_IMU_TIMEOUT
+                   && PB_SUP_REASON_WHEELS_TIMEOUT == PB_STATUS_REASON_WHEELS_TIMEOUT
+                   && PB_SUP_REASON_LINK_TIMEOUT == PB_STATUS_REASON_LINK_TIMEOUT
+                   && PB_SUP_REASON_OUT_OF_RANGE == PB_STATUS_REASON_OUT_OF_RANGE
+                   && PB_SUP_REASON_RESET == PB_STATUS_REASON_RESET
+                   && PB_SUP_REASON_SETPOINT_TIMEOUT == PB_STATUS_REASON_SETPOINT_TIMEOUT,
+               "supervisor reasons differ from STATUS.REASON");
+_Static_assert(PB_MSG_MAX_DLC <= sizeof(((pb_msg_t *)0)->data), "a message must fit pb_msg_t");
+/* The raw signals are int16 words: the codec's int32 fields fit int16_t. */
+_Static_assert(PB_MSG_IMU_PHI_RAW_MAX <= INT16_MAX && PB_MSG_IMU_PHIDOT_RAW_MAX <= INT16_MAX
+                   && PB_MSG_IMU_PSI_RAW_MAX <= INT16_MAX && PB_MSG_IMU_PSIDOT_RAW_MAX <= INT16_MAX
+                   && PB_MSG_WHEELS_OMEGA1_RAW_MAX <= INT16_MAX && PB_MSG_WHEELS_OMEGA2_RAW_MAX <= INT16_MAX
+                   && PB_MSG_WHEELS_OMEGA3_RAW_MAX <= INT16_MAX && PB_MSG_SETPOINT_V_REF_RAW_MAX <= INT16_MAX
+                   && PB_MSG_IMU_PHI_RAW_MIN >= INT16_MIN && PB_MSG_IMU_PHIDOT_RAW_MIN >= INT16_MIN
+                   && PB_MSG_IMU_PSI_RAW_MIN >= INT16_MIN && PB_MSG_IMU_PSIDOT_RAW_MIN >= INT16_MIN
+                   && PB_MSG_WHEELS_OMEGA1_RAW_MIN >= INT16_MIN && PB_MSG_WHEELS_OMEGA2_RAW_MIN >= INT16_MIN
+                   && PB_MSG_WHEELS_OMEGA3_RAW_MIN >= INT16_MIN && PB_MSG_SETPOINT_V_REF_RAW_MIN >= INT16_MIN,
+               "raw signals must be int16");
+
+#define STATUS_EVERY 10u
+#define COUNTERS_EVERY 100u
+
+static void inc_sat(uint32_t *v, uint32_t by)
+{
+    *v = (*v > UINT32_MAX - by) ? UINT32_MAX : *v + by;
+}
+
+/* A counter as its uint16 wire signal: wraps (v mod 2^16), as the DBC says. */
+static int32_t wire_u16(uint32_t v)
+{
+    return (int32_t)(v & 0xFFFFu);
+}
+
+static pb_msg_t *out_next(pb_outbox_t *out, uint32_t can_id, uint8_t len)
+{
+    pb_msg_t *m;
+    if (out == NULL || out->n >= (unsigned)PB_APP_MAX_OUT) {
+        return NULL; /* cannot happen: a call sends at most PB_APP_MAX_OUT */
+    }
+    m = &out->msg[out->n++];
+    memset(m, 0, sizeof *m);
+    m->can_id = can_id;
+    m->len = len;
+    return m;
+}
+
+static void out_clear(pb_outbox_t *out)
+{
+    if (out != NULL) {
+        out->n = 0u;
+    }
+}
+
+static void send_status(pb_app_t *S, pb_outbox_t *out)
+{
+    pb_msg_t *m = out_next(out, PB_MSG_STATUS_ID, (uint8_t)PB_MSG_STATUS_DLC);
+    pb_msg_status_t st;
+    if (m == NULL) {
+        return;
+    }
+    S->heartbeat = (uint8_t)(S->heartbeat + 1u);
+    st.state = (int32_t)pb_sup_state(&S->sup);
+    st.reason = (int32_t)pb_sup_reason(&S->sup);
+    st.flags = (int32_t)S->ctrl.flags;
+    st.heartbeat = (int32_t)S->heartbeat;
+    st.design_hash = PB_DESIGN_HASH32;
+    (void)pb_msg_status_pack(m->data, &st);
+    S->status_due = false;
+}
+
+static void send_counters(const pb_app_t *S, pb_outbox_t *out)
+{
+    pb_msg_t *c = out_next(out, PB_MSG_COUNTERS_ID, (uint8_t)PB_MSG_COUNTERS_DLC);
+    pb_msg_t *r = out_next(out, PB_MSG_REJECTS_ID, (uint8_t)PB_MSG_REJECTS_DLC);
+    if (c != NULL) {
+        pb_msg_counters_t v;
+        v.rx_ok = wire_u16(S->count.rx_ok);
+        v.rx_rejected = wire_u16(S->count.rx_rejected);
+        v.seq_gaps = wire_u16(S->count.seq_gaps);
+        v.overruns = wire_u16(S->count.overruns);
+        (void)pb_msg_counters_pack(c->data, &v);
+    }
+    if (r != NULL) {
+        pb_msg_rejects_t v;
+        v.bad_frame = wire_u16(S->count.bad_frame);
+        v.unknown_id = wire_u16(S->count.unknown_id);
+        v.bad_length = wire_u16(S->count.bad_length);
+        v.out_of_range = wire_u16(S->count.out_of_range);
+        (void)pb_msg_rejects_pack(r->data, &v);
+    }
+}
+
+static void send_torque(const pb_app_t *S, uint16_t k, pb_outbox_t *out)
+{
+    pb_msg_t *m = out_next(out, PB_MSG_TORQUE_ID, (uint8_t)PB_MSG_TORQUE_DLC);
+    pb_msg_torque_t t;
+    if (m == NULL) {
+        return;
+    }
+    t.tau1 = S->tau[0];
+    t.tau2 = S->tau[1];
+    t.tau3 = S->tau[2];
+    t.step = (int32_t)k;
+    (void)pb_msg_torque_pack(m->data, &t);
+}
+
+/* After any state change: report it, and leave no memory for a return to RUN. */
+static void state_changed(pb_app_t *S)
+{
+    S->status_due = true;
+    if (pb_sup_state(&S->sup) != PB_SUP_RUN) {
+        pb_ctrl_reset_q(&S->ctrl);
+    }
+}
+
+/* One control period for step k; see "Control period" in pb_app.h. */
+static void period(pb_app_t *S, uint16_t k, pb_outbox_t *out)
+{
+    pb_sup_input_t in;
+    in.imu_fresh = S->imu_fresh;
+    in.wheels_fresh = S->wheels_fresh;
+    in.imu_seen = S->imu_seen;
+    in.setpoint_seen = S->setpoint_seen;
+    in.link_up = !S->link_lost;
+    S->imu_fresh = false;
+    S->wheels_fresh = false;
+    if (pb_sup_period(&S->sup, &in)) {
+        state_changed(S);
+    }
+    if (pb_sup_state(&S->sup) == PB_SUP_RUN) {
+        pb_ctrl_step_q(&S->ctrl, S->x, S->omega, S->v_ref, S->tau);
+    } else {
+        memset(S->tau, 0, sizeof S->tau);
+    }
+    S->last_step = k;
+    if (k % STATUS_EVERY == 0u || S->status_due) {
+        send_status(S, out);
+    }
+    if (k % COUNTERS_EVERY == 0u) {
+        send_counters(S, out);
+    }
+    send_torque(S, k, out);
+}
+
+void pb_app_init(pb_app_t *S, pb_run_mode_t mode)
+{
+    const pb_ctrl_coeffs_q_t coeffs = PB_CTRL_COEFFS_INIT;
+    if (S == NULL) {
+        return;
+    }
+    memset(S, 0, sizeof *S);
+    S->mode = (uint8_t)((mode == PB_RUN_REALTIME) ? PB_RUN_REALTIME : PB_RUN_LOCKSTEP);
+    pb_ctrl_init_q(&S->ctrl, &coeffs);
+    pb_sup_init(&S->sup, PB_WATCHDOG_PERIODS, S->mode == (uint8_t)PB_RUN_REALTIME);
+}
+
+/* Little-endian int16 at p, without implementation-defined conversion. */
+static int32_t le_i16(const uint8_t *p)
+{
+    const int32_t u = (int32_t)((uint32_t)p[0] | ((uint32_t)p[1] << 8));
+    return (u >= 0x8000) ? u - 0x10000 : u;
+}
+
+static bool angle_beyond_design(int32_t raw)
+{
+    return raw > PB_ANGLE_RAW_LIMIT || raw < -PB_ANGLE_RAW_LIMIT;
+}
+
+static void reject(pb_app_t *S, uint32_t *reason)
+{
+    inc_sat(reason, 1u);
+    inc_sat(&S->count.rx_rejected, 1u);
+}
+
+/* Count a codec error; true when the message was accepted. */
+static bool accepted(pb_app_t *S, int rc)
+{
+    if (rc == PB_MSG_OK) {
+        inc_sat(&S->count.rx_ok, 1u);
+        return true;
+    }
+    reject(S, (rc == PB_MSG_ERR_LENGTH) ? &S->count.bad_length
+              : (rc == PB_MSG_ERR_RANGE) ? &S->count.out_of_range
+                                         : &S->count.unknown_id);
+    return false;
+}
+
+static void on_imu(pb_app_t *S, const pb_msg_t *in)
+{
+    pb_msg_imu_t m;
+    /* The attitude bound is checked on the raw words first (PHI at byte 0,
+     * PSI at byte 4: designer/wire.py; test_app.c checks the layout): it may
+     * be tighter than the signal range, and it is a fault as well as a
+     * rejection. */
+    if (in->len == PB_MSG_IMU_DLC
+        && (angle_beyond_design(le_i16(&in->data[0])) || angle_beyond_design(le_i16(&in->data[4])))) {
+        reject(S, &S->count.out_of_range);
+        if (pb_sup_out_of_range(&S->sup)) {
+            state_changed(S);
+        }
+        return;
+    }
+    if (!accepted(S, pb_msg_imu_unpack(&m, in->data, in->len))) {
+        return;
+    }
+    S->x[0] = (int16_t)m.phi;
+    S->x[1] = (int16_t)m.phidot;
+    S->x[2] = (int16_t)m.psi;
+    S->x[3] = (int16_t)m.psidot;
+    S->imu_fresh = true;
+    S->imu_seen = true;
+}
+
+static void on_wheels(pb_app_t *S, const pb_msg_t *in, pb_outbox_t *out)
+{
+    pb_msg_wheels_t m;
+    uint16_t k;
+    if (!accepted(S, pb_msg_wheels_unpack(&m, in->data, in->len))) {
+        return;
+    }
+    S->omega[0] = (int16_t)m.omega1;
+    S->omega[1] = (int16_t)m.omega2;
+    S->omega[2] = (int16_t)m.omega3;
+    S->wheels_fresh = true;
+    k = (uint16_t)m.step;
+    if (S->have_wheels_step) {
+        inc_sat(&S->count.seq_gaps, (uint16_t)(k - S->wheels_step - 1u));
+    }
+    S->wheels_step = k;
+    S->have_wheels_step = true;
+    if (S->mode == (uint8_t)PB_RUN_LOCKSTEP) {
+        period(S, k, out);
+    }
+}
+
+static void on_setpoint(pb_app_t *S, const pb_msg_t *in, pb_outbox_t *out)
+{
+    pb_msg_setpoint_t m;
+    if (!accepted(S, pb_msg_setpoint_unpack(&m, in->data, in->len))) {
+        return;
+    }
+    S->v_ref = (int16_t)m.v_ref;
+    S->setpoint_seen = true;
+    if (m.mode == PB_SETPOINT_MODE_RESET && pb_sup_reset(&S->sup)) {
+        state_changed(S);
+        S->imu_seen = false;
+        S->imu_fresh = false;
+        S->wheels_fresh = false;
+        S->have_wheels_step = false;
+    }
+    send_status(S, out);
+}
+
+void pb_app_on_message(pb_app_t *S, const pb_msg_t *in, pb_outbox_t *out)
+{
+    out_clear(out);
+    if (S == NULL || in == NULL) {
+        return;
+    }
+    S->link_lost = false;
+    switch (in->can_id) {
+    case PB_MSG_IMU_ID:
+        on_imu(S, in);
+        break;
+    case PB_MSG_WHEELS_ID:
+        on_wheels(S, in, out);
+        break;
+    case PB_MSG_SETPOINT_ID:
+        on_setpoint(S, in, out);
+        break;
+    default:
+        (void)accepted(S, PB_MSG_ERR_UNKNOWN_ID);
+        break;
+    }
+}
+
+void pb_app_on_tick(pb_app_t *S, pb_outbox_t *out)
+{
+    out_clear(out);
+    if (S == NULL || S->mode != (uint8_t)PB_RUN_REALTIME) {
+        return;
+    }
+    period(S, S->tick, out);
+    S->tick = (uint16_t)(S->tick + 1u);
+}
+
+void pb_app_on_link_timeout(pb_app_t *S, pb_outbox_t *out)
+{
+    out_clear(out);
+    if (S == NULL) {
+        return;
+    }
+    S->link_lost = true;
+    S->have_wheels_step = false;
+    if (pb_sup_link_timeout(&S->sup)) {
+        state_changed(S);
+        send_status(S, out);
+    }
+}
+
+void pb_app_count_bad_frame(pb_app_t *S)
+{
+    if (S != NULL) {
+        reject(S, &S->count.bad_frame);
+    }
+}
+
+void pb_app_count_seq_gap(pb_app_t *S, unsigned missing)
+{
+    if (S != NULL) {
+        inc_sat(&S->count.seq_gaps, (uint32_t)missing); /* unsigned has at most 32 bits on the targets */
+    }
+}
+
+void pb_app_count_overrun(pb_app_t *S)
+{
+    if (S != NULL) {
+        inc_sat(&S->count.overruns, 1u);
+    }
+}

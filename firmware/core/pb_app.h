@@ -1,0 +1,165 @@
+/*
+ * pb_app.h - the firmware application: wire messages in, wire messages out.
+ *
+ * Link-agnostic and portable (core rules: no I/O, no clock, no heap, no
+ * globals). A port (ports/posix for the host, ports/sil for the shared
+ * library, later a microcontroller) owns the link and the clock and calls:
+ *
+ *   pb_app_on_message()       for every message received (CAN id + data)
+ *   pb_app_on_tick()          every control period, in realtime mode
+ *   pb_app_on_link_timeout()  once per PB_LINK_TIMEOUT_MS of silence
+ *   pb_app_count_*()          for what the link layer dropped or missed
+ *
+ * and sends every message the call put in its outbox, in order.
+ *
+ * Messages (pb_messages.h, the DBC's): the harness sends IMU, WHEELS and
+ * SETPOINT; the firmware sends TORQUE, STATUS, COUNTERS and REJECTS.
+ *
+ * Control period. In lockstep (PX4 SITL style) a valid WHEELS for step k
+ * is the period: the supervisor runs (pb_supervisor.h) and, in RUN, one
+ * pb_ctrl_step_q with the latest IMU x_s, these wheel speeds and the latest
+ * set-point; in realtime pb_app_on_tick is the period, k is the firmware's
+ * own tick counter (0, 1, 2, ... modulo 2^16) and WHEELS only updates the
+ * inputs. A period answers, in this order:
+ *   STATUS              when k % 10 == 0 or the state changed since the
+ *                       last STATUS,
+ *   COUNTERS, REJECTS   when k % 100 == 0,
+ *   TORQUE (STEP = k)   always, and always last, so the harness knows the
+ *                       step's answer is complete. Zero in every state but RUN.
+ *
+ * SETPOINT is answered with STATUS (the harness reads the design hash
+ * first). Nothing else is answered; a rejected message never is, so a
+ * rejected WHEELS in lockstep leaves its step unanswered (and the next
+ * good one counts the STEP gap).
+ *
+ * Counters are uint32_t inside, saturating at UINT32_MAX; on the wire
+ * (uint16 signals) they wrap: COUNTERS and REJECTS carry v mod 2^16, as the
+ * DBC says, so a reader takes differences modulo 2^16.
+ */
+#ifndef PB_APP_H
+#define PB_APP_H
+
+#include <stdbool.h>
+#include <stdint.h>
+
+#include "pb_control.h"
+#include "pb_supervisor.h"
+
+/** One message as on CAN: 11-bit id, data length and up to 8 data bytes. */
+typedef struct {
+    uint32_t can_id; /**< CAN id (pb_messages.h PB_MSG_*_ID); 0 = no known message */
+    uint8_t len;     /**< data length; more than 8 is allowed and rejected as BAD_LENGTH */
+    uint8_t data[8]; /**< data[0 .. min(len, 8) - 1] */
+} pb_msg_t;
+
+/** Most messages one call can send: STATUS, COUNTERS, REJECTS, TORQUE. */
+#define PB_APP_MAX_OUT 4
+
+/** What one call sends, in order: msg[0 .. n-1]. */
+typedef struct {
+    pb_msg_t msg[PB_APP_MAX_OUT];
+    unsigned n;
+} pb_outbox_t;
+
+/** What drives the control period. */
+typedef enum {
+    PB_RUN_LOCKSTEP = 0, /**< each WHEELS message is one period */
+    PB_RUN_REALTIME = 1  /**< pb_app_on_tick is one period */
+} pb_run_mode_t;
+
+/** Counters, uint32_t, saturating; sent mod 2^16 in COUNTERS and REJECTS. */
+typedef struct {
+    uint32_t rx_ok;        /**< messages accepted */
+    uint32_t rx_rejected;  /**< messages and frames rejected, every reason */
+    uint32_t seq_gaps;     /**< serial sequence gaps (port) plus STEP gaps */
+    uint32_t overruns;     /**< periods that missed their deadline (port) */
+    uint32_t bad_frame;    /**< frames the link layer dropped */
+    uint32_t unknown_id;   /**< ids this firmware does not receive */
+    uint32_t bad_length;   /**< length not the message's DLC */
+    uint32_t out_of_range; /**< a signal outside its range */
+} pb_app_counters_t;
+
+/** Application instance (passed first as S); fields are private to pb_app.c (tests may read them). */
+typedef struct {
+    pb_ctrl_q_t ctrl;
+    pb_sup_t sup;
+    uint8_t mode;                 /**< pb_run_mode_t */
+    /* latest inputs, raw, and whether each arrived in the current period */
+    int16_t x[PB_STATES];         /**< [phi, phidot, psi, psidot] of the latest IMU */
+    int16_t omega[PB_WHEELS];     /**< latest wheel speeds */
+    int16_t v_ref;                /**< latest set-point */
+    bool imu_fresh, wheels_fresh; /**< arrived since the last period */
+    bool imu_seen, setpoint_seen; /**< arrived since init (IMU: since the last reset) */
+    bool link_lost;               /**< a link timeout and no message since */
+    bool have_wheels_step;        /**< wheels_step holds a received STEP */
+    uint16_t wheels_step;         /**< STEP of the last accepted WHEELS */
+    uint16_t tick;                /**< realtime: the next period's k */
+    uint16_t last_step;           /**< k of the last period run */
+    int16_t tau[PB_WHEELS];       /**< torques of the last period */
+    uint8_t heartbeat;            /**< STATUS messages sent, mod 256 */
+    bool status_due;              /**< the state changed since the last STATUS */
+    pb_app_counters_t count;
+} pb_app_t;
+
+/**
+ * Initialise S: the controller with PB_CTRL_COEFFS_INIT (pb_design.h), the
+ * supervisor in INIT with PB_WATCHDOG_PERIODS (wheel speeds watched only in
+ * realtime), no inputs seen, every counter zero.
+ * A mode other than PB_RUN_REALTIME is taken as lockstep. S == NULL does
+ * nothing.
+ */
+void pb_app_init(pb_app_t *S, pb_run_mode_t mode);
+
+/**
+ * Handle one received message; out receives what to send (out->n is set,
+ * 0..PB_APP_MAX_OUT).
+ *
+ * Checks, in order, each rejection counted once under its reason and in
+ * RX_REJECTED: an id this firmware does not receive (anything but IMU,
+ * WHEELS, SETPOINT, including the firmware's own ids) -> UNKNOWN_ID; a
+ * length other than the DLC (len may exceed 8; only data[0..7] is ever
+ * read) -> BAD_LENGTH; a signal outside its range -> OUT_OF_RANGE. An IMU
+ * whose |phi| or |psi| exceeds PB_ANGLE_RAW_LIMIT (the linear design no
+ * longer holds) also puts the supervisor in FAULT; a rate beyond its range
+ * is only rejected (the IMU watchdog covers a stream of them). Accepted ->
+ * RX_OK, the inputs are updated and marked fresh, and:
+ *   IMU       nothing sent;
+ *   WHEELS    a STEP other than previous + 1 adds (STEP - previous - 1)
+ *             mod 2^16 to SEQ_GAPS (not for the first WHEELS after init,
+ *             a reset or a link timeout: a new run may start anywhere);
+ *             in lockstep runs the period for k = STEP (see above);
+ *   SETPOINT  MODE=RESET takes SAFE or FAULT back to INIT (reason RESET),
+ *             resets the controller and forgets the IMU (a new one is
+ *             needed before RUN); RESET in INIT or RUN only sets V_REF.
+ *             Answered with STATUS.
+ * Any message, even a rejected one, clears a link timeout.
+ * S == NULL or in == NULL: nothing happens; out == NULL: nothing is sent.
+ */
+void pb_app_on_message(pb_app_t *S, const pb_msg_t *in, pb_outbox_t *out);
+
+/**
+ * Realtime: one control period elapsed; runs the period with the freshest
+ * inputs, k = the tick counter (then incremented, mod 2^16). In lockstep
+ * it does nothing (out->n = 0). NULL arguments as pb_app_on_message.
+ */
+void pb_app_on_tick(pb_app_t *S, pb_outbox_t *out);
+
+/**
+ * The port saw no byte for PB_LINK_TIMEOUT_MS (call once per silence):
+ * RUN -> SAFE (LINK_TIMEOUT), answered with a STATUS when the state
+ * changed. Until the next received message the link counts as down (no
+ * return to RUN), and the next WHEELS starts a new STEP sequence.
+ * NULL arguments as pb_app_on_message.
+ */
+void pb_app_on_link_timeout(pb_app_t *S, pb_outbox_t *out);
+
+/** The port's framer dropped a frame: BAD_FRAME and RX_REJECTED + 1. NULL: nothing. */
+void pb_app_count_bad_frame(pb_app_t *S);
+
+/** The port saw `missing` frames skipped by sequence number: SEQ_GAPS + missing (saturating). */
+void pb_app_count_seq_gap(pb_app_t *S, unsigned missing);
+
+/** The port saw a period miss its deadline: OVERRUNS + 1. NULL: nothing. */
+void pb_app_count_overrun(pb_app_t *S);
+
+#endif /* PB_APP_H */

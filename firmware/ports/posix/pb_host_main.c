@@ -1,0 +1,128 @@
+/*
+ * pb_host_main.c - pipebot-fw, the firmware as a Linux (POSIX) host program.
+ *
+ *   pipebot-fw [--tty PATH] [--mode lockstep|realtime]
+ *
+ * Without --tty it creates a pseudo-terminal and prints exactly one line,
+ * "PTY <path>", on stdout (flushed) for the harness to open; with --tty it
+ * opens that tty (raw, 8N1; set its speed with stty) and prints nothing.
+ * Then it serves the firmware application (pb_app.h) over the serial link
+ * until SIGTERM or SIGINT, and exits 0.
+ *
+ * Exit status: 0 stopped by a signal; 1 the link could not be opened or
+ * failed (one line on stderr); 2 a bad argument (one line on stderr).
+ */
+#include <errno.h>
+#include <signal.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "pb_app.h"
+#include "pb_design.h"
+#include "pb_host_loop.h"
+#include "pb_link_serial.h"
+
+#define USAGE "usage: pipebot-fw [--tty PATH] [--mode lockstep|realtime]"
+
+static volatile sig_atomic_t stop_requested;
+
+static void on_stop_signal(int sig)
+{
+    (void)sig;
+    stop_requested = 1;
+}
+
+/* No SA_RESTART: the signal interrupts the loop's poll() at once. */
+static int install_handlers(void)
+{
+    struct sigaction sa;
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = on_stop_signal;
+    (void)sigemptyset(&sa.sa_mask);
+    if (sigaction(SIGTERM, &sa, NULL) != 0 || sigaction(SIGINT, &sa, NULL) != 0) {
+        return -1;
+    }
+    sa.sa_handler = SIG_IGN;
+    return sigaction(SIGPIPE, &sa, NULL);
+}
+
+static int bad_argument(const char *what, const char *arg)
+{
+    (void)fprintf(stderr, "pipebot-fw: %s '%s' (" USAGE ")\n", what, arg);
+    return 2;
+}
+
+typedef struct {
+    const char *tty;
+    pb_run_mode_t mode;
+} args_t;
+
+/* 0 to run, -1 after --help, else the exit status (2). */
+static int parse_args(int argc, char **argv, args_t *a)
+{
+    a->tty = NULL;
+    a->mode = PB_RUN_LOCKSTEP;
+    for (int i = 1; i < argc; ++i) {
+        const char *arg = argv[i];
+        if (strcmp(arg, "--help") == 0 || strcmp(arg, "-h") == 0) {
+            (void)printf("%s\n", USAGE);
+            return -1;
+        }
+        if (strcmp(arg, "--tty") != 0 && strcmp(arg, "--mode") != 0) {
+            return bad_argument("unknown argument", arg);
+        }
+        if (i + 1 >= argc || argv[i + 1][0] == '\0') {
+            return bad_argument("missing value after", arg);
+        }
+        ++i;
+        if (strcmp(arg, "--tty") == 0) {
+            a->tty = argv[i];
+        } else if (strcmp(argv[i], "lockstep") == 0) {
+            a->mode = PB_RUN_LOCKSTEP;
+        } else if (strcmp(argv[i], "realtime") == 0) {
+            a->mode = PB_RUN_REALTIME;
+        } else {
+            return bad_argument("--mode must be lockstep or realtime, not", argv[i]);
+        }
+    }
+    return 0;
+}
+
+int main(int argc, char **argv)
+{
+    args_t args;
+    pb_serial_t serial;
+    pb_link_t link;
+    pb_app_t app;
+    pb_host_config_t cfg;
+    int rc = parse_args(argc, argv, &args);
+
+    if (rc != 0) {
+        return (rc < 0) ? 0 : rc;
+    }
+    if (install_handlers() != 0) {
+        (void)fprintf(stderr, "pipebot-fw: cannot install signal handlers: %s\n", strerror(errno));
+        return 1;
+    }
+    if (args.tty != NULL) {
+        if (pb_serial_open_tty(&serial, &link, args.tty) != 0) {
+            (void)fprintf(stderr, "pipebot-fw: %s: cannot open as a raw tty: %s\n", args.tty, strerror(errno));
+            return 1;
+        }
+    } else {
+        if (pb_serial_open_pty(&serial, &link) != 0) {
+            (void)fprintf(stderr, "pipebot-fw: cannot create a pseudo-terminal: %s\n", strerror(errno));
+            return 1;
+        }
+        (void)printf("PTY %s\n", serial.path);
+        (void)fflush(stdout);
+    }
+
+    pb_app_init(&app, args.mode);
+    cfg.mode = args.mode;
+    cfg.period_us = PB_CONTROL_PERIOD_US;
+    cfg.link_timeout_ms = PB_LINK_TIMEOUT_MS;
+    rc = pb_host_run(&link, &app, &cfg, &stop_requested);
+    link.close(&link);
+    return rc;
+}

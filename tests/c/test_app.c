@@ -1,0 +1,726 @@
+/*
+ * test_app.c - unit tests of the supervisor (pb_supervisor.c) and the
+ * application layer (pb_app.c), through wire messages as the harness sends
+ * them. Built against a generated design (pb_design.h, pb_messages.h) by
+ * tests/test_app_c.py.
+ */
+#include <stdint.h>
+#include <string.h>
+
+#include "pb_app.h"
+#include "pb_control.h"
+#include "pb_design.h"
+#include "pb_messages.h"
+#include "pb_supervisor.h"
+#include "pb_test.h"
+
+/* ---- message helpers ---------------------------------------------------- */
+
+static void put_i16(uint8_t *p, int32_t v)
+{
+    const uint32_t u = (uint32_t)(uint16_t)v;
+    p[0] = (uint8_t)(u & 0xFFu);
+    p[1] = (uint8_t)(u >> 8);
+}
+
+/* IMU with raw words written as given (no saturation: may be out of range). */
+static pb_msg_t imu_raw(int32_t phi, int32_t phidot, int32_t psi, int32_t psidot)
+{
+    pb_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.can_id = PB_MSG_IMU_ID;
+    m.len = (uint8_t)PB_MSG_IMU_DLC;
+    put_i16(&m.data[0], phi);
+    put_i16(&m.data[2], phidot);
+    put_i16(&m.data[4], psi);
+    put_i16(&m.data[6], psidot);
+    return m;
+}
+
+static pb_msg_t imu(int32_t phi, int32_t phidot, int32_t psi, int32_t psidot)
+{
+    pb_msg_t m;
+    pb_msg_imu_t v = {phi, phidot, psi, psidot};
+    memset(&m, 0, sizeof m);
+    m.can_id = PB_MSG_IMU_ID;
+    m.len = (uint8_t)PB_MSG_IMU_DLC;
+    PB_CHECK_EQ(pb_msg_imu_pack(m.data, &v), 0u);
+    return m;
+}
+
+static pb_msg_t wheels(int32_t w1, int32_t w2, int32_t w3, uint16_t step)
+{
+    pb_msg_t m;
+    pb_msg_wheels_t v = {w1, w2, w3, (int32_t)step};
+    memset(&m, 0, sizeof m);
+    m.can_id = PB_MSG_WHEELS_ID;
+    m.len = (uint8_t)PB_MSG_WHEELS_DLC;
+    PB_CHECK_EQ(pb_msg_wheels_pack(m.data, &v), 0u);
+    return m;
+}
+
+static pb_msg_t setpoint(int32_t v_ref, int32_t mode)
+{
+    pb_msg_t m;
+    pb_msg_setpoint_t v = {v_ref, mode};
+    memset(&m, 0, sizeof m);
+    m.can_id = PB_MSG_SETPOINT_ID;
+    m.len = (uint8_t)PB_MSG_SETPOINT_DLC;
+    PB_CHECK_EQ(pb_msg_setpoint_pack(m.data, &v), 0u);
+    return m;
+}
+
+static const pb_msg_t *find(const pb_outbox_t *out, uint32_t can_id)
+{
+    for (unsigned i = 0u; i < out->n; ++i) {
+        if (out->msg[i].can_id == can_id) {
+            return &out->msg[i];
+        }
+    }
+    return NULL;
+}
+
+/* The STATUS in out (checked present); state 0xFF marks "absent". */
+static pb_msg_status_t status_in(const pb_outbox_t *out)
+{
+    pb_msg_status_t st;
+    const pb_msg_t *m = find(out, PB_MSG_STATUS_ID);
+    memset(&st, 0, sizeof st);
+    st.state = 0xFF;
+    PB_CHECK(m != NULL);
+    if (m != NULL) {
+        PB_CHECK_EQ(m->len, PB_MSG_STATUS_DLC);
+        PB_CHECK_EQ(pb_msg_status_unpack(&st, m->data, m->len), PB_MSG_OK);
+    }
+    return st;
+}
+
+static pb_msg_torque_t torque_in(const pb_outbox_t *out)
+{
+    pb_msg_torque_t t;
+    const pb_msg_t *m = find(out, PB_MSG_TORQUE_ID);
+    memset(&t, 0, sizeof t);
+    t.step = -1;
+    PB_CHECK(m != NULL);
+    if (m != NULL) {
+        PB_CHECK_EQ(m->len, PB_MSG_TORQUE_DLC);
+        PB_CHECK_EQ(pb_msg_torque_unpack(&t, m->data, m->len), PB_MSG_OK);
+    }
+    return t;
+}
+
+static pb_msg_counters_t counters_in(const pb_outbox_t *out)
+{
+    pb_msg_counters_t c;
+    const pb_msg_t *m = find(out, PB_MSG_COUNTERS_ID);
+    memset(&c, 0xFF, sizeof c);
+    PB_CHECK(m != NULL);
+    if (m != NULL) {
+        PB_CHECK_EQ(pb_msg_counters_unpack(&c, m->data, m->len), PB_MSG_OK);
+    }
+    return c;
+}
+
+static pb_msg_rejects_t rejects_in(const pb_outbox_t *out)
+{
+    pb_msg_rejects_t r;
+    const pb_msg_t *m = find(out, PB_MSG_REJECTS_ID);
+    memset(&r, 0xFF, sizeof r);
+    PB_CHECK(m != NULL);
+    if (m != NULL) {
+        PB_CHECK_EQ(pb_msg_rejects_unpack(&r, m->data, m->len), PB_MSG_OK);
+    }
+    return r;
+}
+
+static void send(pb_app_t *S, pb_msg_t m, pb_outbox_t *out)
+{
+    pb_app_on_message(S, &m, out);
+}
+
+static bool torque_is_zero(const pb_msg_torque_t *t)
+{
+    return t->tau1 == 0 && t->tau2 == 0 && t->tau3 == 0;
+}
+
+/* A non-trivial operating point: tilted, spinning, with a set-point, so
+ * the torque in RUN is far from zero. */
+#define PHI 3000
+#define PSI (-2000)
+#define W 1500
+#define V_REF 8000
+
+/* Lockstep app in RUN after SETPOINT, IMU and WHEELS step 0. */
+static void start_running(pb_app_t *S, pb_outbox_t *out)
+{
+    pb_app_init(S, PB_RUN_LOCKSTEP);
+    send(S, setpoint(V_REF, PB_SETPOINT_MODE_RUN), out);
+    send(S, imu(PHI, 100, PSI, -50), out);
+    send(S, wheels(W, W, W, 0u), out);
+}
+
+/* One lockstep step k: IMU (optional) then WHEELS. */
+static void step(pb_app_t *S, bool with_imu, uint16_t k, pb_outbox_t *out)
+{
+    if (with_imu) {
+        send(S, imu(PHI, 100, PSI, -50), out);
+        PB_CHECK_EQ(out->n, 0u);
+    }
+    send(S, wheels(W, W, W, k), out);
+}
+
+/* ---- supervisor, through its own API ------------------------------------- */
+
+static pb_sup_input_t all_fresh(void)
+{
+    pb_sup_input_t in = {true, true, true, true, true};
+    return in;
+}
+
+static void supervisor_follows_its_transition_table(void)
+{
+    pb_sup_t s;
+    pb_sup_input_t in = all_fresh();
+    pb_sup_init(&s, 2u, true);
+    PB_CHECK_EQ(pb_sup_state(&s), PB_SUP_INIT);
+    PB_CHECK(!pb_sup_link_timeout(&s)); /* only from RUN */
+    PB_CHECK(!pb_sup_reset(&s));        /* only from SAFE or FAULT */
+    PB_CHECK(pb_sup_period(&s, &in));
+    PB_CHECK_EQ(pb_sup_state(&s), PB_SUP_RUN);
+    /* wheels lost: 2 periods tolerated, the third goes SAFE */
+    in.wheels_fresh = false;
+    PB_CHECK(!pb_sup_period(&s, &in));
+    PB_CHECK(!pb_sup_period(&s, &in));
+    PB_CHECK(pb_sup_period(&s, &in));
+    PB_CHECK_EQ(pb_sup_state(&s), PB_SUP_SAFE);
+    PB_CHECK_EQ(pb_sup_reason(&s), PB_SUP_REASON_WHEELS_TIMEOUT);
+    /* SAFE -> RUN needs both streams fresh and the link up */
+    in.imu_fresh = true;
+    in.wheels_fresh = true;
+    in.link_up = false;
+    PB_CHECK(!pb_sup_period(&s, &in));
+    in.link_up = true;
+    PB_CHECK(pb_sup_period(&s, &in));
+    PB_CHECK_EQ(pb_sup_reason(&s), PB_SUP_REASON_NONE);
+    PB_CHECK(pb_sup_link_timeout(&s));
+    PB_CHECK_EQ(pb_sup_reason(&s), PB_SUP_REASON_LINK_TIMEOUT);
+    PB_CHECK(pb_sup_out_of_range(&s));
+    PB_CHECK(!pb_sup_out_of_range(&s)); /* already latched */
+    PB_CHECK(!pb_sup_period(&s, &in));  /* FAULT ignores fresh streams */
+    PB_CHECK_EQ(pb_sup_state(&s), PB_SUP_FAULT);
+    PB_CHECK(pb_sup_reset(&s));
+    PB_CHECK_EQ(pb_sup_state(&s), PB_SUP_INIT);
+    PB_CHECK_EQ(pb_sup_reason(&s), PB_SUP_REASON_RESET);
+    /* NULL is harmless */
+    pb_sup_init(NULL, 1u, false);
+    PB_CHECK(!pb_sup_period(NULL, &in));
+    PB_CHECK(!pb_sup_period(&s, NULL));
+    PB_CHECK_EQ(pb_sup_state(NULL), PB_SUP_INIT);
+}
+
+static void supervisor_in_lockstep_does_not_watch_wheels(void)
+{
+    pb_sup_t s;
+    pb_sup_input_t in = all_fresh();
+    pb_sup_init(&s, 1u, false);
+    PB_CHECK(pb_sup_period(&s, &in));
+    in.wheels_fresh = false;
+    for (int i = 0; i < 10; ++i) {
+        PB_CHECK(!pb_sup_period(&s, &in));
+    }
+    PB_CHECK_EQ(pb_sup_state(&s), PB_SUP_RUN);
+}
+
+/* ---- application, lockstep ---------------------------------------------- */
+
+static void init_to_run_needs_imu_and_setpoint(void)
+{
+    pb_app_t S;
+    pb_outbox_t out;
+
+    /* wheels alone: INIT */
+    pb_app_init(&S, PB_RUN_LOCKSTEP);
+    send(&S, wheels(0, 0, 0, 0u), &out);
+    PB_CHECK_EQ(status_in(&out).state, PB_STATUS_STATE_INIT);
+    /* IMU and wheels, no set-point: still INIT */
+    send(&S, imu(0, 0, 0, 0), &out);
+    send(&S, wheels(0, 0, 0, 1u), &out);
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_INIT);
+    /* set-point and wheels, no IMU since init: INIT */
+    pb_app_init(&S, PB_RUN_LOCKSTEP);
+    send(&S, setpoint(0, PB_SETPOINT_MODE_RUN), &out);
+    send(&S, wheels(0, 0, 0, 0u), &out);
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_INIT);
+    /* IMU + SETPOINT: RUN at the next WHEELS, reported at once */
+    send(&S, imu(0, 0, 0, 0), &out);
+    PB_CHECK_EQ(out.n, 0u);
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_INIT);
+    send(&S, wheels(0, 0, 0, 1u), &out);
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_RUN);
+    PB_CHECK_EQ(status_in(&out).state, PB_STATUS_STATE_RUN); /* k = 1: sent because it changed */
+    PB_CHECK_EQ(status_in(&out).reason, PB_STATUS_REASON_NONE);
+}
+
+static void torque_zero_until_run(void)
+{
+    pb_app_t S;
+    pb_outbox_t out;
+    pb_msg_torque_t t;
+    pb_app_init(&S, PB_RUN_LOCKSTEP);
+    send(&S, imu(PHI, 100, PSI, -50), &out);
+    send(&S, wheels(W, W, W, 0u), &out);
+    t = torque_in(&out);
+    PB_CHECK(torque_is_zero(&t));
+    PB_CHECK_EQ(t.step, 0);
+    send(&S, setpoint(V_REF, PB_SETPOINT_MODE_RUN), &out);
+    step(&S, true, 1u, &out);
+    t = torque_in(&out);
+    PB_CHECK(!torque_is_zero(&t));
+    PB_CHECK_EQ(t.step, 1);
+}
+
+static void run_torque_is_the_control_step_of_the_latest_inputs(void)
+{
+    pb_app_t S;
+    pb_outbox_t out;
+    pb_ctrl_q_t ref;
+    const pb_ctrl_coeffs_q_t coeffs = PB_CTRL_COEFFS_INIT;
+    const int16_t x[PB_STATES] = {PHI, 100, PSI, -50};
+    const int16_t w[PB_WHEELS] = {W, W, W};
+    int16_t tau[PB_WHEELS];
+
+    pb_ctrl_init_q(&ref, &coeffs);
+    start_running(&S, &out);
+    for (uint16_t k = 0u; k < 30u; ++k) {
+        pb_msg_torque_t t;
+        if (k > 0u) {
+            step(&S, true, k, &out);
+        }
+        pb_ctrl_step_q(&ref, x, w, V_REF, tau);
+        t = torque_in(&out);
+        PB_CHECK_EQ((uint32_t)t.tau1, (uint32_t)(int32_t)tau[0]);
+        PB_CHECK_EQ((uint32_t)t.tau2, (uint32_t)(int32_t)tau[1]);
+        PB_CHECK_EQ((uint32_t)t.tau3, (uint32_t)(int32_t)tau[2]);
+        PB_CHECK_EQ(t.step, k);
+    }
+}
+
+static void watchdog_goes_safe_after_n_periods_without_imu_and_back(void)
+{
+    pb_app_t S;
+    pb_outbox_t out;
+    pb_msg_torque_t t;
+    uint16_t k = 1u;
+
+    start_running(&S, &out);
+    /* N periods without IMU are tolerated: the last IMU is held */
+    for (unsigned i = 0u; i < PB_WATCHDOG_PERIODS; ++i, ++k) {
+        step(&S, false, k, &out);
+        t = torque_in(&out);
+        PB_CHECK(!torque_is_zero(&t));
+        PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_RUN);
+    }
+    /* period N+1: SAFE, and the change is reported in this very answer */
+    step(&S, false, k++, &out);
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_SAFE);
+    PB_CHECK_EQ(status_in(&out).state, PB_STATUS_STATE_SAFE);
+    PB_CHECK_EQ(status_in(&out).reason, PB_STATUS_REASON_IMU_TIMEOUT);
+    /* IMU again: back to RUN, restarted primed (same torque as a fresh controller) */
+    step(&S, true, k++, &out);
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_RUN);
+    PB_CHECK_EQ(status_in(&out).state, PB_STATUS_STATE_RUN);
+    {
+        pb_app_t fresh;
+        pb_outbox_t out2;
+        start_running(&fresh, &out2);
+        PB_CHECK_EQ((uint32_t)torque_in(&out).tau1, (uint32_t)torque_in(&out2).tau1);
+        PB_CHECK_EQ((uint32_t)torque_in(&out).tau2, (uint32_t)torque_in(&out2).tau2);
+    }
+}
+
+static void safe_zeroes_torque_and_says_why(void)
+{
+    pb_app_t S;
+    pb_outbox_t out;
+    uint16_t k = 1u;
+    start_running(&S, &out);
+    for (unsigned i = 0u; i <= PB_WATCHDOG_PERIODS; ++i) {
+        step(&S, false, k++, &out);
+    }
+    for (int i = 0; i < 25; ++i, ++k) {
+        pb_msg_torque_t t;
+        step(&S, false, k, &out);
+        t = torque_in(&out);
+        PB_CHECK(torque_is_zero(&t));
+        PB_CHECK_EQ(t.step, k);
+        if (k % 10u == 0u) {
+            PB_CHECK_EQ(status_in(&out).state, PB_STATUS_STATE_SAFE);
+            PB_CHECK_EQ(status_in(&out).reason, PB_STATUS_REASON_IMU_TIMEOUT);
+            PB_CHECK_EQ(status_in(&out).flags, 0);
+        } else {
+            PB_CHECK(find(&out, PB_MSG_STATUS_ID) == NULL); /* no change, not a tenth step */
+        }
+    }
+}
+
+static void out_of_range_imu_faults_until_reset(void)
+{
+    pb_app_t S;
+    pb_outbox_t out;
+    pb_msg_torque_t t;
+    uint16_t k = 1u;
+
+    start_running(&S, &out);
+    send(&S, imu_raw(PB_ANGLE_RAW_LIMIT + 1, 0, 0, 0), &out);
+    PB_CHECK_EQ(out.n, 0u);
+    PB_CHECK_EQ(S.count.out_of_range, 1u);
+    PB_CHECK_EQ(S.count.rx_rejected, 1u);
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_FAULT);
+    step(&S, false, k++, &out);
+    PB_CHECK_EQ(status_in(&out).state, PB_STATUS_STATE_FAULT);
+    PB_CHECK_EQ(status_in(&out).reason, PB_STATUS_REASON_OUT_OF_RANGE);
+    t = torque_in(&out);
+    PB_CHECK(torque_is_zero(&t));
+    /* good IMUs do not clear it */
+    for (int i = 0; i < 20; ++i) {
+        step(&S, true, k++, &out);
+        t = torque_in(&out);
+        PB_CHECK(torque_is_zero(&t));
+    }
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_FAULT);
+    /* -psi beyond the limit faults too (checked on a fresh app) */
+    {
+        pb_app_t S2;
+        pb_outbox_t out2;
+        start_running(&S2, &out2);
+        send(&S2, imu_raw(0, 0, -PB_ANGLE_RAW_LIMIT - 1, 0), &out2);
+        PB_CHECK_EQ(pb_sup_state(&S2.sup), PB_SUP_FAULT);
+    }
+    /* RESET: INIT (answered), then RUN only after a new IMU */
+    send(&S, setpoint(V_REF, PB_SETPOINT_MODE_RESET), &out);
+    PB_CHECK_EQ(status_in(&out).state, PB_STATUS_STATE_INIT);
+    PB_CHECK_EQ(status_in(&out).reason, PB_STATUS_REASON_RESET);
+    step(&S, false, 0u, &out);
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_INIT);
+    step(&S, true, 1u, &out);
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_RUN);
+    t = torque_in(&out);
+    PB_CHECK(!torque_is_zero(&t));
+}
+
+static void imu_layout_is_the_one_the_fault_check_reads(void)
+{
+    /* pb_app.c reads PHI and PSI as little-endian int16 at bytes 0 and 4 */
+    const pb_msg_t m = imu(-2, 0, 0x1234, 0);
+    PB_CHECK_EQ(m.data[0], 0xFEu);
+    PB_CHECK_EQ(m.data[1], 0xFFu);
+    PB_CHECK_EQ(m.data[4], 0x34u);
+    PB_CHECK_EQ(m.data[5], 0x12u);
+}
+
+static void out_of_range_rate_is_rejected_without_fault(void)
+{
+    pb_app_t S;
+    pb_outbox_t out;
+    start_running(&S, &out);
+    send(&S, imu_raw(PHI, PB_MSG_IMU_PHIDOT_RAW_MAX + 1, PSI, 0), &out);
+    PB_CHECK_EQ(S.count.out_of_range, 1u);
+    PB_CHECK_EQ(S.count.rx_rejected, 1u);
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_RUN);
+    PB_CHECK(!S.imu_fresh);
+    /* an out-of-range wheel speed is rejected too, and not answered */
+    send(&S, wheels(0, 0, 0, 1u), &out);
+    out.n = 99u;
+    {
+        pb_msg_t m = wheels(0, 0, 0, 2u);
+        put_i16(&m.data[2], PB_MSG_WHEELS_OMEGA2_RAW_MIN - 1);
+        send(&S, m, &out);
+    }
+    PB_CHECK_EQ(out.n, 0u);
+    PB_CHECK_EQ(S.count.out_of_range, 2u);
+}
+
+static void unknown_id_is_rejected_and_counted(void)
+{
+    pb_app_t S;
+    pb_outbox_t out;
+    pb_msg_t m = imu(0, 0, 0, 0);
+    const uint32_t not_received[] = {0u, 0x7FFu, PB_MSG_IMU_ID + 0x100u, PB_MSG_TORQUE_ID,
+                                     PB_MSG_STATUS_ID, PB_MSG_COUNTERS_ID, PB_MSG_REJECTS_ID};
+    pb_app_init(&S, PB_RUN_LOCKSTEP);
+    for (unsigned i = 0u; i < sizeof not_received / sizeof not_received[0]; ++i) {
+        m.can_id = not_received[i];
+        send(&S, m, &out);
+        PB_CHECK_EQ(out.n, 0u);
+    }
+    PB_CHECK_EQ(S.count.unknown_id, 7u);
+    PB_CHECK_EQ(S.count.rx_rejected, 7u);
+    PB_CHECK_EQ(S.count.rx_ok, 0u);
+    PB_CHECK(!S.imu_seen);
+    send(&S, wheels(0, 0, 0, 0u), &out);
+    PB_CHECK_EQ(rejects_in(&out).unknown_id, 7);
+    PB_CHECK_EQ(counters_in(&out).rx_rejected, 7);
+    PB_CHECK_EQ(counters_in(&out).rx_ok, 1);
+}
+
+static void bad_length_is_rejected_and_counted(void)
+{
+    pb_app_t S;
+    pb_outbox_t out;
+    pb_msg_t m;
+    pb_app_init(&S, PB_RUN_LOCKSTEP);
+    m = imu(0, 0, 0, 0);
+    m.len = 7u;
+    send(&S, m, &out);
+    m = wheels(0, 0, 0, 0u);
+    m.len = 0u;
+    send(&S, m, &out);
+    PB_CHECK_EQ(out.n, 0u); /* a rejected WHEELS is not a period */
+    m = setpoint(0, 0);
+    m.len = 4u;
+    send(&S, m, &out);
+    PB_CHECK_EQ(out.n, 0u); /* a rejected SETPOINT is not answered */
+    m = wheels(0, 0, 0, 0u);
+    m.len = 255u; /* longer than a CAN data field: only data[0..7] exists */
+    send(&S, m, &out);
+    PB_CHECK_EQ(S.count.bad_length, 4u);
+    PB_CHECK_EQ(S.count.rx_rejected, 4u);
+    PB_CHECK(!S.imu_seen && !S.setpoint_seen);
+    send(&S, wheels(0, 0, 0, 0u), &out);
+    PB_CHECK_EQ(rejects_in(&out).bad_length, 4);
+    PB_CHECK_EQ(rejects_in(&out).unknown_id, 0);
+    PB_CHECK_EQ(rejects_in(&out).out_of_range, 0);
+}
+
+static void step_gap_counts_seq_gaps(void)
+{
+    pb_app_t S;
+    pb_outbox_t out;
+    pb_app_init(&S, PB_RUN_LOCKSTEP);
+    send(&S, wheels(0, 0, 0, 500u), &out); /* first: no gap whatever its STEP */
+    PB_CHECK_EQ(S.count.seq_gaps, 0u);
+    send(&S, wheels(0, 0, 0, 501u), &out);
+    PB_CHECK_EQ(S.count.seq_gaps, 0u);
+    send(&S, wheels(0, 0, 0, 504u), &out); /* 502, 503 missing */
+    PB_CHECK_EQ(S.count.seq_gaps, 2u);
+    send(&S, wheels(0, 0, 0, 65535u), &out);
+    send(&S, wheels(0, 0, 0, 0u), &out); /* wraps: consecutive */
+    PB_CHECK_EQ(S.count.seq_gaps, 2u + (65535u - 504u - 1u));
+    send(&S, wheels(0, 0, 0, 0u), &out); /* a repeat counts 2^16 - 1 */
+    PB_CHECK_EQ(S.count.seq_gaps, 2u + (65535u - 504u - 1u) + 65535u);
+    /* the port's serial gaps add to the same counter, sent mod 2^16 */
+    pb_app_count_seq_gap(&S, 3u);
+    PB_CHECK_EQ(S.count.seq_gaps, 2u + (65535u - 504u - 1u) + 65535u + 3u);
+    send(&S, wheels(0, 0, 0, 100u), &out); /* 99 more */
+    PB_CHECK_EQ(counters_in(&out).seq_gaps,
+                (2u + (65535u - 504u - 1u) + 65535u + 3u + 99u) % 65536u);
+    /* after a link timeout or a reset a new run may start anywhere */
+    {
+        const uint32_t before = S.count.seq_gaps;
+        pb_app_on_link_timeout(&S, &out);
+        send(&S, wheels(0, 0, 0, 7u), &out);
+        PB_CHECK_EQ(S.count.seq_gaps, before);
+        send(&S, wheels(0, 0, 0, 9u), &out);
+        PB_CHECK_EQ(S.count.seq_gaps, before + 1u);
+    }
+    {
+        pb_app_t R;
+        start_running(&R, &out);
+        step(&R, false, 100u, &out);
+        PB_CHECK_EQ(R.count.seq_gaps, 99u);
+        for (unsigned i = 0u; i < PB_WATCHDOG_PERIODS; ++i) {
+            step(&R, false, (uint16_t)(101u + i), &out);
+        }
+        PB_CHECK_EQ(pb_sup_state(&R.sup), PB_SUP_SAFE);
+        send(&R, setpoint(V_REF, PB_SETPOINT_MODE_RESET), &out);
+        step(&R, true, 0u, &out);
+        PB_CHECK_EQ(R.count.seq_gaps, 99u);
+    }
+}
+
+static void torque_is_last_in_the_outbox(void)
+{
+    pb_app_t S;
+    pb_outbox_t out;
+    start_running(&S, &out);
+    /* k = 0: STATUS (changed, and k % 10 == 0), COUNTERS, REJECTS, TORQUE */
+    PB_CHECK_EQ(out.n, 4u);
+    PB_CHECK_EQ(out.msg[0].can_id, PB_MSG_STATUS_ID);
+    PB_CHECK_EQ(out.msg[1].can_id, PB_MSG_COUNTERS_ID);
+    PB_CHECK_EQ(out.msg[2].can_id, PB_MSG_REJECTS_ID);
+    PB_CHECK_EQ(out.msg[3].can_id, PB_MSG_TORQUE_ID);
+    for (uint16_t k = 1u; k <= 200u; ++k) {
+        const unsigned expected = 1u + ((k % 10u == 0u) ? 1u : 0u) + ((k % 100u == 0u) ? 2u : 0u);
+        step(&S, true, k, &out);
+        PB_CHECK_EQ(out.n, expected);
+        PB_CHECK(out.n >= 1u && out.msg[out.n - 1u].can_id == PB_MSG_TORQUE_ID);
+        PB_CHECK_EQ(torque_in(&out).step, k);
+        for (unsigned i = 0u; i < out.n; ++i) {
+            PB_CHECK_EQ(out.msg[i].len, pb_msg_dlc(out.msg[i].can_id));
+        }
+    }
+}
+
+static void status_answers_setpoint_with_design_hash(void)
+{
+    pb_app_t S;
+    pb_outbox_t out;
+    pb_msg_status_t st;
+    unsigned hb;
+    pb_app_init(&S, PB_RUN_LOCKSTEP);
+    send(&S, setpoint(V_REF, PB_SETPOINT_MODE_RUN), &out);
+    PB_CHECK_EQ(out.n, 1u);
+    st = status_in(&out);
+    PB_CHECK_EQ(st.design_hash, PB_DESIGN_HASH32);
+    PB_CHECK_EQ(st.state, PB_STATUS_STATE_INIT);
+    PB_CHECK_EQ(st.reason, PB_STATUS_REASON_NONE);
+    hb = (unsigned)st.heartbeat;
+    /* the heartbeat counts every STATUS, mod 256 */
+    for (unsigned i = 1u; i <= 300u; ++i) {
+        send(&S, setpoint(V_REF, PB_SETPOINT_MODE_RUN), &out);
+        PB_CHECK_EQ(status_in(&out).heartbeat, (hb + i) % 256u);
+    }
+    PB_CHECK_EQ(S.count.rx_ok, 301u);
+}
+
+static void reset_in_run_only_sets_the_setpoint(void)
+{
+    pb_app_t S;
+    pb_outbox_t out;
+    start_running(&S, &out);
+    send(&S, setpoint(0, PB_SETPOINT_MODE_RESET), &out);
+    PB_CHECK_EQ(status_in(&out).state, PB_STATUS_STATE_RUN);
+    PB_CHECK_EQ(S.v_ref, 0);
+}
+
+static void link_timeout_goes_safe_until_traffic_returns(void)
+{
+    pb_app_t S;
+    pb_outbox_t out;
+    start_running(&S, &out);
+    pb_app_on_link_timeout(&S, &out);
+    PB_CHECK_EQ(status_in(&out).state, PB_STATUS_STATE_SAFE);
+    PB_CHECK_EQ(status_in(&out).reason, PB_STATUS_REASON_LINK_TIMEOUT);
+    pb_app_on_link_timeout(&S, &out); /* no change: nothing to say */
+    PB_CHECK_EQ(out.n, 0u);
+    step(&S, true, 1u, &out); /* traffic again, both streams fresh */
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_RUN);
+    /* in INIT a link timeout changes nothing */
+    pb_app_init(&S, PB_RUN_LOCKSTEP);
+    pb_app_on_link_timeout(&S, &out);
+    PB_CHECK_EQ(out.n, 0u);
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_INIT);
+}
+
+static void counters_count_every_outcome_and_wrap_on_the_wire(void)
+{
+    pb_app_t S;
+    pb_outbox_t out;
+    pb_app_init(&S, PB_RUN_LOCKSTEP);
+    for (int i = 0; i < 3; ++i) {
+        pb_app_count_bad_frame(&S);
+    }
+    pb_app_count_overrun(&S);
+    pb_app_count_overrun(&S);
+    send(&S, wheels(0, 0, 0, 0u), &out);
+    PB_CHECK_EQ(rejects_in(&out).bad_frame, 3);
+    PB_CHECK_EQ(counters_in(&out).rx_rejected, 3);
+    PB_CHECK_EQ(counters_in(&out).overruns, 2);
+    PB_CHECK_EQ(counters_in(&out).rx_ok, 1);
+    /* near the top: internal counters saturate, the wire carries v mod 2^16 */
+    S.count.rx_ok = 65536u + 10u;
+    S.count.overruns = UINT32_MAX;
+    pb_app_count_overrun(&S);
+    PB_CHECK_EQ(S.count.overruns, UINT32_MAX);
+    pb_app_count_seq_gap(&S, 5u);
+    S.count.seq_gaps = UINT32_MAX - 1u;
+    pb_app_count_seq_gap(&S, 5u);
+    PB_CHECK_EQ(S.count.seq_gaps, UINT32_MAX);
+    send(&S, wheels(0, 0, 0, 100u), &out); /* a STEP gap of 99 on a saturated counter */
+    PB_CHECK_EQ(S.count.seq_gaps, UINT32_MAX);
+    PB_CHECK_EQ(counters_in(&out).rx_ok, 10 + 1);
+    PB_CHECK_EQ(counters_in(&out).overruns, 0xFFFF);
+}
+
+/* ---- application, realtime ---------------------------------------------- */
+
+static void realtime_ticks_run_periods_and_watch_the_wheels(void)
+{
+    pb_app_t S;
+    pb_outbox_t out;
+    pb_app_init(&S, PB_RUN_REALTIME);
+    send(&S, setpoint(V_REF, PB_SETPOINT_MODE_RUN), &out);
+    send(&S, imu(PHI, 100, PSI, -50), &out);
+    send(&S, wheels(W, W, W, 1234u), &out);
+    PB_CHECK_EQ(out.n, 0u); /* WHEELS only updates the inputs */
+    pb_app_on_tick(&S, &out);
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_RUN);
+    PB_CHECK_EQ(torque_in(&out).step, 0); /* the firmware's own tick counter */
+    PB_CHECK_EQ(out.n, 4u);
+    /* IMU keeps coming, wheels stop: N ticks tolerated, then WHEELS_TIMEOUT */
+    for (unsigned i = 0u; i < PB_WATCHDOG_PERIODS; ++i) {
+        pb_msg_torque_t t;
+        send(&S, imu(PHI, 100, PSI, -50), &out);
+        pb_app_on_tick(&S, &out);
+        t = torque_in(&out);
+        PB_CHECK(!torque_is_zero(&t));
+        PB_CHECK_EQ(t.step, i + 1u);
+    }
+    send(&S, imu(PHI, 100, PSI, -50), &out);
+    pb_app_on_tick(&S, &out);
+    PB_CHECK_EQ(status_in(&out).state, PB_STATUS_STATE_SAFE);
+    PB_CHECK_EQ(status_in(&out).reason, PB_STATUS_REASON_WHEELS_TIMEOUT);
+    send(&S, imu(PHI, 100, PSI, -50), &out);
+    send(&S, wheels(W, W, W, 1235u), &out);
+    pb_app_on_tick(&S, &out);
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_RUN);
+    /* lockstep ignores ticks */
+    pb_app_init(&S, PB_RUN_LOCKSTEP);
+    pb_app_on_tick(&S, &out);
+    PB_CHECK_EQ(out.n, 0u);
+}
+
+static void null_arguments_are_harmless(void)
+{
+    pb_app_t S;
+    pb_outbox_t out;
+    pb_msg_t m = wheels(0, 0, 0, 0u);
+    pb_app_init(NULL, PB_RUN_LOCKSTEP);
+    pb_app_init(&S, (pb_run_mode_t)7); /* unknown mode: lockstep */
+    PB_CHECK_EQ(S.mode, PB_RUN_LOCKSTEP);
+    pb_app_on_message(NULL, &m, &out);
+    PB_CHECK_EQ(out.n, 0u);
+    pb_app_on_message(&S, NULL, &out);
+    pb_app_on_message(&S, &m, NULL); /* runs the period, sends nothing */
+    PB_CHECK_EQ(S.count.rx_ok, 1u);
+    pb_app_on_tick(NULL, &out);
+    pb_app_on_link_timeout(NULL, &out);
+    pb_app_count_bad_frame(NULL);
+    pb_app_count_seq_gap(NULL, 1u);
+    pb_app_count_overrun(NULL);
+}
+
+int main(void)
+{
+    PB_RUN(supervisor_follows_its_transition_table);
+    PB_RUN(supervisor_in_lockstep_does_not_watch_wheels);
+    PB_RUN(init_to_run_needs_imu_and_setpoint);
+    PB_RUN(torque_zero_until_run);
+    PB_RUN(run_torque_is_the_control_step_of_the_latest_inputs);
+    PB_RUN(watchdog_goes_safe_after_n_periods_without_imu_and_back);
+    PB_RUN(safe_zeroes_torque_and_says_why);
+    PB_RUN(out_of_range_imu_faults_until_reset);
+    PB_RUN(imu_layout_is_the_one_the_fault_check_reads);
+    PB_RUN(out_of_range_rate_is_rejected_without_fault);
+    PB_RUN(unknown_id_is_rejected_and_counted);
+    PB_RUN(bad_length_is_rejected_and_counted);
+    PB_RUN(step_gap_counts_seq_gaps);
+    PB_RUN(torque_is_last_in_the_outbox);
+    PB_RUN(status_answers_setpoint_with_design_hash);
+    PB_RUN(reset_in_run_only_sets_the_setpoint);
+    PB_RUN(link_timeout_goes_safe_until_traffic_returns);
+    PB_RUN(counters_count_every_outcome_and_wrap_on_the_wire);
+    PB_RUN(realtime_ticks_run_periods_and_watch_the_wheels);
+    PB_RUN(null_arguments_are_harmless);
+    return pb_test_summary();
+}
