@@ -1,0 +1,80 @@
+"""pipebot build: out-of-tree gcc and clang builds, regeneration on a design change, cppcheck over firmware/."""
+from __future__ import annotations
+
+import shutil
+import subprocess
+
+import pytest
+
+import ctools
+from designer import cli, config
+from designer.design import canonical_json, make_design
+from designer.firmware_build import build_firmware, firmware_dir
+
+
+def source_tree_state() -> str:
+    return subprocess.run(["git", "status", "--porcelain", "--ignored", "firmware", "templates"],
+                          cwd=ctools.REPO, capture_output=True, text=True, timeout=30).stdout
+
+
+@pytest.mark.parametrize("cc", ctools.COMPILERS)
+def test_generate_then_build_works_on_the_default_design(cc, tmp_path, capsys):
+    if shutil.which(cc) is None:
+        pytest.skip(f"{cc} is not installed")
+    before = source_tree_state()
+    assert cli.main(["design", "-o", str(tmp_path)]) == 0
+    assert cli.main(["generate", "--design", str(tmp_path / "design.json"), "-o", str(tmp_path / "generated")]) == 0
+    capsys.readouterr()
+    assert cli.main(["build", "--design", str(tmp_path / "design.json"), "--cc", cc, "-o", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "changed" not in out  # generate already rendered this design
+    host, sil = tmp_path / f"fw-{cc}" / "pipebot-fw", tmp_path / f"fw-{cc}" / "libpipebot_sil.so"
+    assert str(host) in out and host.is_file() and sil.is_file()
+    assert source_tree_state() == before  # nothing written into the source tree
+
+
+def test_build_regenerates_when_the_design_changed(tmp_path, capsys):
+    first = make_design(config.load(preset="paper"))
+    build_firmware(first.doc, tmp_path, "gcc", targets=("sil",))
+    second = make_design(config.load(preset="paper").with_rate(2000.0))
+    (tmp_path / "design.json").write_text(canonical_json(second.doc))
+    assert cli.main(["build", "--design", str(tmp_path / "design.json"), "-o", str(tmp_path)]) == 0
+    assert "changed: regenerated" in capsys.readouterr().out
+    assert second.hash in (tmp_path / "generated" / "pb_design.h").read_text()
+
+
+def test_makefile_honours_cflags(paper_design, tmp_path):
+    build_firmware(paper_design.doc, tmp_path, "gcc", targets=())  # renders generated/
+    cmd = ["make", "-s", "-C", str(firmware_dir()), f"BUILD={tmp_path}", f"GEN={tmp_path / 'generated'}",
+           f"OUT={tmp_path / 'x'}", "CFLAGS=-std=c11 -Werror -DPB_NOT_A_FLAG -fno-such-flag", "sil"]
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert result.returncode != 0 and "fno-such-flag" in result.stderr
+
+
+def test_unknown_compiler_is_one_line(tmp_path, capsys):
+    assert cli.main(["design", "-o", str(tmp_path)]) == 0
+    capsys.readouterr()
+    assert cli.main(["build", "--design", str(tmp_path / "design.json"), "--cc", "no-such-cc", "-o", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no-such-cc" in err[0]
+
+
+def test_cppcheck_reports_nothing_over_the_whole_firmware(paper_design, tmp_path):
+    if shutil.which("cppcheck") is None:
+        pytest.skip("cppcheck is not installed; apt-get install cppcheck")
+    gen = build_firmware(paper_design.doc, tmp_path, "gcc", targets=()).generated
+    fw = ctools.REPO / "firmware"
+    result = subprocess.run(
+        ["cppcheck", "--enable=warning,style,performance,portability", "--error-exitcode=1", "--inline-suppr",
+         "--quiet", "-D__linux__", f"-I{fw / 'core'}", f"-I{fw / 'codec'}", f"-I{gen}", str(fw), str(gen)],
+        capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert result.stderr.strip() == ""
+
+
+def test_core_and_codec_have_no_floating_point():
+    for folder in ("core", "codec"):
+        for path in (ctools.REPO / "firmware" / folder).glob("*.[ch]"):
+            code = "\n".join(line.split("//")[0] for line in path.read_text().splitlines())
+            for word in ("float ", "double ", "float)", "double)"):
+                assert word not in code, f"{path.name}: {word!r}"
