@@ -59,7 +59,10 @@ class FirmwareProcess:
                     for line in buf.decode(errors="replace").splitlines():
                         if line.startswith(word + " "):
                             return line[len(word) + 1:].strip()
-        code = self.proc.poll()
+        try:  # a closed stdout usually means it exited: give it a moment to be reaped
+            code = self.proc.wait(0.5)
+        except subprocess.TimeoutExpired:
+            code = None
         err = self._stderr_tail()
         self.stop()
         if code is not None:

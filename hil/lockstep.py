@@ -19,7 +19,7 @@ import numpy as np
 
 from designer.design import short_hash
 from designer.errors import UserError
-from hil.links import Link
+from hil.links import Link, LinkError
 from hil.plant import Plant, params_from_design
 from hil.recorder import Recorder
 from hil.scenario import Scenario
@@ -123,6 +123,9 @@ def run_lockstep(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
             out.steps_done = k + 1
             if progress:
                 progress(k + 1, n_steps)
+    except LinkError as exc:
+        out.error = f"the link to the firmware broke at step {out.steps_done}: {exc}"
+        raise HilError(out.error) from None
     except HilError as exc:
         out.error = str(exc)
         raise
