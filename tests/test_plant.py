@@ -10,8 +10,9 @@ import pytest
 import designer.model
 from designer import controller
 from designer.model import RobotParams
-from hil import metrics, scenario
+from hil import float_model, metrics, scenario
 from hil.plant import Plant, params_from_design
+from hil.recorder import COLUMNS
 
 TILTED = [0.0, 0.3, 0.3, 1.0, -0.2, -2.0]
 UNEQUAL = [0.02, -0.01, 0.03]
@@ -125,18 +126,8 @@ def test_bad_step_arguments_raise(params, tau, dt):
 
 def float_run(sc: scenario.Scenario, design) -> metrics.Trajectory:
     """The plant in closed loop with designer/controller.py, true states as measurements."""
-    T = design.pid.ts
-    limit = design.doc["pid"]["torque_limit_Nm"]
-    plant = Plant(sc.params(design.params), sc.initial_state())
-    state = controller.FloatControllerState()
-    rows = []
-    for k in range(sc.periods(T)):
-        x, vd = plant.state, sc.setpoint(k * T)
-        tau = controller.step(design.lqr.K, design.pid, design.params.wheel_radius_m, limit,
-                              state, x[2:], plant.wheel_speeds_radps, vd)
-        rows.append([k * T, *x[1:], *tau, vd])
-        plant.step(tau, T)
-    return metrics.Trajectory.from_arrays(*np.array(rows).T)
+    r = float_model.run(sc, design)
+    return metrics.Trajectory.from_arrays(*(r[c] for c in COLUMNS[:-1]))
 
 
 @pytest.fixture(scope="module")
