@@ -28,10 +28,12 @@ def fig4(runs: Sequence[tuple[str, dict[str, np.ndarray]]], torque_run: dict[str
     fig, ax = plt.subplots(2, 2, figsize=(11, 7.5))
     (a, b), (c, d) = ax
     for label, r in runs:
-        a.plot(r["t_s"], r["v_mps"], label=label)
+        # the float reference dashed on top, so that where the firmware matches it both show
+        style = {"ls": "--", "lw": 1.0, "color": "k", "alpha": 0.6} if "float" in label else {}
+        a.plot(r["t_s"], r["v_mps"], label=label, **style)
         a.plot(r["t_s"], r["v_ref_mps"], "k:", lw=0.8)
-        b.plot(r["t_s"], np.degrees(r["phi_rad"]), label=label)
-        c.plot(r["t_s"], np.degrees(r["psi_rad"]), label=label)
+        b.plot(r["t_s"], np.degrees(r["phi_rad"]), label=label, **style)
+        c.plot(r["t_s"], np.degrees(r["psi_rad"]), label=label, **style)
     a.set(title="(a) linear velocity", xlabel="t [s]", ylabel="V_r [m/s]")
     b.set(title="(b) phi", xlabel="t [s]", ylabel="phi [deg]")
     c.set(title="(c) psi", xlabel="t [s]", ylabel="psi [deg]")
