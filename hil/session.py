@@ -23,6 +23,7 @@ from hil.links import CanLink, Link, LinkError, SerialLink, SilLink
 from hil.lockstep import HashMismatch, HilError, RunOutcome, run_lockstep
 from hil.metrics import Trajectory, compute, evaluate
 from hil.plots import fig4
+from hil.realtime import run_realtime
 from hil.recorder import Recorder
 from hil.report import write_junit, write_metrics
 from hil.scenario import Scenario
@@ -45,6 +46,7 @@ class TransportOptions:
     can_bitrate: int = 1_000_000
     can_options: dict[str, str] = field(default_factory=dict)
     start_firmware: bool = True         # False: the firmware runs elsewhere (a board)
+    mode: str = "lockstep"              # or "realtime": the firmware on its own clock
 
 
 @dataclass
@@ -57,6 +59,7 @@ class RunResult:
     metrics: dict[str, Any]
     checks: list
     budget: list[str]
+    timing: dict[str, Any] = field(default_factory=dict)
 
     @property
     def passed(self) -> bool:
@@ -73,7 +76,7 @@ def open_link(opts: TransportOptions, art: Artifacts, wire: Wire, folder: Path) 
         if opts.transport == "serial":
             path = opts.port
             if path is None:
-                fw = stack.enter_context(FirmwareProcess(art.host_program, ["--mode", "lockstep"], announce="PTY"))
+                fw = stack.enter_context(FirmwareProcess(art.host_program, ["--mode", opts.mode], announce="PTY"))
                 path = fw.announced
             try:
                 port = serial.serial_for_url(path, baudrate=opts.baud, timeout=0.1, write_timeout=1.0)
@@ -91,14 +94,14 @@ def open_link(opts: TransportOptions, art: Artifacts, wire: Wire, folder: Path) 
                 stack.callback(hub.stop)
                 bus_kwargs = {"interface": "socketcand", "host": "127.0.0.1", "port": hub.port,
                               "channel": opts.can_channel}
-                fw_args = ["--mode", "lockstep", "--can-socketcand", f"127.0.0.1:{hub.port}",
+                fw_args = ["--mode", opts.mode, "--can-socketcand", f"127.0.0.1:{hub.port}",
                            "--can-channel", opts.can_channel]
             else:
                 hub = None
                 bus_kwargs = {"interface": opts.can_interface, "channel": opts.can_channel, **opts.can_options}
                 if opts.can_interface not in ("socketcand", "virtual"):
                     bus_kwargs.setdefault("bitrate", opts.can_bitrate)
-                fw_args = ["--mode", "lockstep", "--can-socketcan", opts.can_channel]
+                fw_args = ["--mode", opts.mode, "--can-socketcan", opts.can_channel]
             try:
                 bus = can.Bus(**bus_kwargs)
             except (can.CanError, OSError, ValueError, ImportError) as exc:
@@ -149,16 +152,22 @@ def run(doc: dict[str, Any], scenario: Scenario, art: Artifacts, opts: Transport
     A failure after the run started (no answer, link broken) is kept in the
     result (``outcome.error``) with everything recorded so far on disk.
     """
+    if opts.mode == "realtime" and opts.transport == "sil":
+        raise UserError("--mode realtime needs a firmware with its own clock: use --transport serial or can")
     wire = Wire(art.generated / "pipebot.dbc")
     rate = float(doc["sampled"]["rate_hz"])
     budget = budget_lines(opts, wire, rate)
     folder.mkdir(parents=True, exist_ok=True)
     recorder = Recorder(folder, opts.can_channel)
     outcome = RunOutcome()
+    timing: dict[str, Any] = {}
     try:
         with open_link(opts, art, wire, folder) as link:
-            outcome = run_lockstep(doc, scenario, link, wire, recorder, allow_hash_mismatch,
-                                   _progress(f"{scenario.name} over {opts.transport}"))
+            show = _progress(f"{scenario.name} over {opts.transport}")
+            if opts.mode == "realtime":
+                outcome, timing = run_realtime(doc, scenario, link, wire, recorder, allow_hash_mismatch, show)
+            else:
+                outcome = run_lockstep(doc, scenario, link, wire, recorder, allow_hash_mismatch, show)
     except HashMismatch:
         raise
     except (HilError, LinkError) as exc:
@@ -178,7 +187,7 @@ def run(doc: dict[str, Any], scenario: Scenario, art: Artifacts, opts: Transport
             fig4([(scenario.name, arrays)], arrays, folder / "fig4.png",
                  f"{scenario.name} over {opts.transport} (design {doc['design_hash'][:8]})")
     write_metrics(folder, {
-        "scenario": scenario.name, "transport": opts.transport, "mode": "lockstep",
+        "scenario": scenario.name, "transport": opts.transport, "mode": opts.mode, "timing": timing,
         "design_hash": doc["design_hash"], "firmware_design_hash32": outcome.firmware_hash32,
         "steps": outcome.steps_done, "wall_s": outcome.wall_s,
         "steps_per_s": outcome.steps_done / outcome.wall_s if outcome.wall_s else None,
@@ -188,4 +197,4 @@ def run(doc: dict[str, Any], scenario: Scenario, art: Artifacts, opts: Transport
         "link_budget": budget,
     })
     write_junit(folder, f"{scenario.name}.{opts.transport}", checks, outcome.error, outcome.wall_s)
-    return RunResult(folder, opts.transport, outcome, metrics, checks, budget)
+    return RunResult(folder, opts.transport, outcome, metrics, checks, budget, timing)

@@ -149,3 +149,21 @@ def test_can_budget_worst_case_frame_and_refusal(art):
         link_budget.check(link_budget.can_budget(wire, 2000.0, 500_000))
     with pytest.raises(UserError, match="serial 115200 baud"):
         link_budget.check(link_budget.serial_budget(wire, 1000.0, 115200))
+
+
+def test_realtime_over_serial_reports_latency_jitter_and_deadlines(paper_design, art, short_scenario, tmp_path):
+    """The figures exist and are plausible; their values depend on the machine (benchmarks/ has them)."""
+    r = run(paper_design.doc, short_scenario, art, TransportOptions("serial", mode="realtime"), tmp_path)
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["mode"] == "realtime" and r.outcome.error is None
+    lat = m["timing"]["command_latency"]
+    assert 0 < lat["median_ms"] <= lat["p99_ms"] <= lat["max_ms"] < 1000
+    assert m["timing"]["torque_messages"] > 100  # the firmware ticks on its own clock
+    assert m["timing"]["jitter_ms"]["std"] is not None
+    assert m["timing"]["firmware_overruns"] is not None
+    assert r.outcome.steps_done == 300
+
+
+def test_realtime_needs_a_firmware_clock(paper_design, art, short_scenario, tmp_path):
+    with pytest.raises(UserError, match="--mode realtime"):
+        run(paper_design.doc, short_scenario, art, TransportOptions("sil", mode="realtime"), tmp_path)

@@ -31,8 +31,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("hil", help="run a scenario against the firmware (sil, serial or CAN) and check it")
     p.add_argument("--scenario", default="paper-3", help="built-in name (paper-1..3) or a TOML file (default paper-3)")
     p.add_argument("--transport", choices=("sil", "serial", "can"), default="sil")
-    p.add_argument("--mode", choices=("lockstep",), default="lockstep",
-                   help="lockstep: the harness owns the clock (bit-for-bit repeatable)")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep: the harness owns the clock (bit-for-bit repeatable); realtime: the firmware "
+                        "runs on its own clock and the plant on the wall clock (latency, jitter, deadlines)")
     p.add_argument("-o", "--output", metavar="RUN_DIR", help="run folder (default: a new folder under runs/)")
     add_transport_arguments(p)
     p.set_defaults(run=run)
@@ -49,7 +50,7 @@ def transport_options(args: argparse.Namespace, transport: str):
         extra[key] = value
     return TransportOptions(transport=transport, port=args.port, baud=args.baud, can_interface=args.can_interface,
                             can_channel=args.can_channel, can_bitrate=args.can_bitrate, can_options=extra,
-                            start_firmware=not args.external_firmware)
+                            start_firmware=not args.external_firmware, mode=getattr(args, "mode", "lockstep"))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -67,6 +68,12 @@ def run(args: argparse.Namespace) -> int:
     rate = f", {o.steps_done / o.wall_s:.0f} steps/s" if o.wall_s else ""
     print(f"{sc.name} over {args.transport}: {o.steps_done} steps in {o.wall_s:.2f} s{rate}; "
           f"firmware states {' -> '.join(o.states_seen) or '?'}")
+    lat = result.timing.get("command_latency") if result.timing else None
+    if lat and lat["median_ms"] is not None:
+        j = result.timing["jitter_ms"]
+        print(f"  command latency median {lat['median_ms']:.3f} ms, p99 {lat['p99_ms']:.3f} ms, max {lat['max_ms']:.3f} ms; "
+              f"jitter {j['std']:.3f} ms std; late periods {result.timing['harness_late_periods']}, "
+              f"firmware overruns {result.timing['firmware_overruns']}")
     for c in result.checks:
         print(f"  {'PASS' if c.passed else 'FAIL'}  {c.name}: {c.metric} = {_fmt(c.measured)} (needs {c.compare} {c.threshold})")
     print(f"results in {folder}/")
