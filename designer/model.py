@@ -145,11 +145,19 @@ def derivatives(p: RobotParams, state: np.ndarray, tau_Nm: np.ndarray) -> np.nda
     -------
     ndarray of 6
     """
+    return np.array(derivatives_tuple(p, tuple(state), tuple(float(t) for t in tau_Nm)))
+
+
+def derivatives_tuple(p: RobotParams, state: tuple[float, ...], tau: tuple[float, float, float]) -> tuple[float, ...]:
+    """:func:`derivatives` on plain floats: the same equations without array overhead.
+
+    :func:`derivatives` is this function with arrays around it; the HIL plant
+    calls this one 40 times per control period.
+    """
     _, v, phi, phidot, psi, psidot = state
-    tau = [float(t) for t in tau_Nm]
     m_y, m_z = tilt_moments(p, phi, psi, tau)
     vdot = ((tau[0] + tau[1] + tau[2]) / p.wheel_radius_m + drag_force(p, v)) / p.mass_kg  # eq. (2)
-    return np.array([v, vdot, phidot, m_y / p.Iyy_kgm2, psidot, m_z / p.Izz_kgm2])
+    return (v, vdot, phidot, m_y / p.Iyy_kgm2, psidot, m_z / p.Izz_kgm2)
 
 
 def stabilizing_dynamics(p: RobotParams, xs: np.ndarray, tau_Nm: np.ndarray) -> np.ndarray:

@@ -23,7 +23,7 @@ from hil.links import Link, LinkError
 from hil.plant import Plant, params_from_design
 from hil.recorder import Recorder
 from hil.scenario import Scenario
-from hil.sensors import Sensors, setpoint_raw
+from hil.sensors import Channel, Sensors
 from hil.wire_codec import Wire
 
 HANDSHAKE_TIMEOUT_S = 2.0
@@ -97,17 +97,18 @@ def run_lockstep(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
     sensors = Sensors(doc, scenario.sensors)
     tau_lsb = wire.scale("TORQUE", "TAU1")
     n_steps = scenario.periods(ts)
+    setpoint_raw = Channel.of(doc, "SETPOINT", "V_REF", "v_ref").to_raw  # built once: it reads the wire schema
     out = RunOutcome()
     t_start = time.monotonic()
 
-    v_raw = setpoint_raw(doc, scenario.setpoint(0.0))
+    v_raw = setpoint_raw(scenario.setpoint(0.0))
     status = handshake(link, wire, doc, v_raw, allow_hash_mismatch, recorder)
     out.firmware_hash32 = status["DESIGN_HASH"]
     out.status = status
     try:
         for k in range(n_steps):
             t = k * ts
-            want_raw = setpoint_raw(doc, scenario.setpoint(t))
+            want_raw = setpoint_raw(scenario.setpoint(t))
             if want_raw != v_raw:
                 v_raw = want_raw
                 _send(link, wire, recorder, t, "SETPOINT", {"V_REF": v_raw, "MODE": 0})

@@ -136,15 +136,18 @@ class Plant:
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a finite time > 0, got {dt!r}")
         h = dt / self.substeps
-        y = self._state
+        half, sixth = 0.5 * h, h / 6.0
+        y = tuple(float(v) for v in self._state)
         p = self.params
+        u = (float(tau[0]), float(tau[1]), float(tau[2]))
+        f = _model.derivatives_tuple  # the same equations as derivatives(), on plain floats (speed)
         for _ in range(self.substeps):
-            k1 = _model.derivatives(p, y, tau)
-            k2 = _model.derivatives(p, y + 0.5 * h * k1, tau)
-            k3 = _model.derivatives(p, y + 0.5 * h * k2, tau)
-            k4 = _model.derivatives(p, y + h * k3, tau)
-            y = y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        self._state = y
+            k1 = f(p, y, u)
+            k2 = f(p, tuple(a + half * b for a, b in zip(y, k1)), u)
+            k3 = f(p, tuple(a + half * b for a, b in zip(y, k2)), u)
+            k4 = f(p, tuple(a + h * b for a, b in zip(y, k3)), u)
+            y = tuple(a + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4))
+        self._state = np.array(y)
         self._tau = tau
         self._t += dt
 

@@ -27,7 +27,7 @@ from hil.lockstep import STATES, HilError, RunOutcome, _send, handshake
 from hil.plant import Plant, params_from_design
 from hil.recorder import Recorder
 from hil.scenario import Scenario
-from hil.sensors import Sensors, setpoint_raw
+from hil.sensors import Channel, Sensors
 from hil.wire_codec import Wire
 
 # Busy-wait the last stretch before a deadline: sleep() overshoots by ~0.1 ms.
@@ -60,8 +60,9 @@ def run_realtime(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
     sensors = Sensors(doc, scenario.sensors)
     tau_lsb = wire.scale("TORQUE", "TAU1")
     n_steps = scenario.periods(ts)
+    setpoint_raw = Channel.of(doc, "SETPOINT", "V_REF", "v_ref").to_raw  # built once: it reads the wire schema
     out = RunOutcome()
-    v_raw = setpoint_raw(doc, scenario.setpoint(0.0))
+    v_raw = setpoint_raw(scenario.setpoint(0.0))
     out.status = handshake(link, wire, doc, v_raw, allow_hash_mismatch, recorder)
     out.firmware_hash32 = out.status["DESIGN_HASH"]
 
@@ -112,7 +113,7 @@ def run_realtime(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
             # take them now, so the latency below only counts answers to these frames.
             while (got := link.recv(0.0)) is not None:
                 tau = take(got, t, tau, None)
-            want = setpoint_raw(doc, scenario.setpoint(t))
+            want = setpoint_raw(scenario.setpoint(t))
             if want != v_raw:
                 v_raw = want
                 _send(link, wire, recorder, t, "SETPOINT", {"V_REF": v_raw, "MODE": 0})

@@ -4,6 +4,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+import designer.model as designer_model
 from hypothesis import given, settings, strategies as st
 
 from designer.model import RobotParams, derivatives, drag_force, rotation, tilt_moments, wheel_speeds
@@ -91,3 +93,9 @@ def test_expanded_moments_equal_the_rotation_matrix_cross_product(paper_config, 
     assert math.isclose(m_y, m[1], rel_tol=1e-9, abs_tol=1e-12)
     assert math.isclose(m_z, m[2], rel_tol=1e-9, abs_tol=1e-12)
     assert abs(m[0]) < 1e-9  # axial forces have no moment about the axis
+
+
+def test_derivatives_is_derivatives_tuple_with_arrays(paper_config):
+    p = RobotParams.from_config(paper_config)
+    s, tau = (0.1, 0.4, 0.2, -0.3, -0.1, 0.5), (1.0, -2.0, 0.5)
+    np.testing.assert_array_equal(derivatives(p, np.array(s), np.array(tau)), np.array(designer_model.derivatives_tuple(p, s, tau)))

@@ -36,15 +36,17 @@ def run(p: RobotParams, substeps: int, periods: int = 20, dt: float = 0.01,
 
 
 def test_plant_calls_the_designers_model_function(params, monkeypatch):
-    """Four evaluations of designer.model.derivatives per RK4 sub-step, looked up at call time."""
+    """Four evaluations of the designer's model per RK4 sub-step, looked up at call time.
+
+    The plant calls derivatives_tuple, the float form that derivatives() wraps."""
     calls = []
-    real = designer.model.derivatives
+    real = designer.model.derivatives_tuple
 
     def counting(*args):
         calls.append(args)
         return real(*args)
 
-    monkeypatch.setattr(designer.model, "derivatives", counting)
+    monkeypatch.setattr(designer.model, "derivatives_tuple", counting)
     Plant(params, TILTED, substeps=7).step(UNEQUAL, 0.001)
     assert len(calls) == 4 * 7
     assert all(c[0] is params for c in calls)
