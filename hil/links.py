@@ -65,6 +65,9 @@ class SilLink:
 class SerialLink:
     """Wire messages in COBS/CRC frames over a pyserial port.
 
+    Frames sent are written together at the next :meth:`recv` (or
+    :meth:`flush`): one system call per lockstep step instead of one per frame.
+
     Parameters
     ----------
     port : serial.Serial
@@ -84,6 +87,7 @@ class SerialLink:
         self._parser = FrameParser()
         self._rx: collections.deque[Msg] = collections.deque()
         self._seq = 0
+        self._out = bytearray()  # frames wait here until the next recv: one write per step
         self._t0 = time.monotonic()
         self._log = open(frame_log, "w", buffering=1 << 16) if frame_log else None
 
@@ -95,12 +99,19 @@ class SerialLink:
         frame = encode_frame(can_id & 0xFF, self._seq, data)
         self._seq = (self._seq + 1) & 0xFF
         self._note("tx", frame)
-        try:
-            self._port.write(frame)
-        except OSError as exc:
-            raise LinkError(f"serial write failed: {exc}") from None
+        self._out += frame
+
+    def flush(self) -> None:
+        """Write the frames sent since the last flush in one write (one system call)."""
+        if self._out:
+            data, self._out = bytes(self._out), bytearray()
+            try:
+                self._port.write(data)
+            except OSError as exc:
+                raise LinkError(f"serial write failed: {exc}") from None
 
     def recv(self, timeout: float) -> Msg | None:
+        self.flush()
         deadline = time.monotonic() + timeout
         while not self._rx:
             left = deadline - time.monotonic()
@@ -126,6 +137,10 @@ class SerialLink:
         return self._parser.counters.as_dict()
 
     def close(self) -> None:
+        try:
+            self.flush()
+        except LinkError:
+            pass
         try:
             self._port.close()
         finally:
