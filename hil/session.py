@@ -92,8 +92,10 @@ def open_link(opts: TransportOptions, art: Artifacts, wire: Wire, folder: Path) 
                 hub = CanHub("127.0.0.1", 0)
                 hub.start()
                 stack.callback(hub.stop)
+                # tcp_tune: TCP_NODELAY and TCP_QUICKACK on python-can's side; without them
+                # Nagle's algorithm holds WHEELS behind IMU until a delayed ACK (~40 ms a step).
                 bus_kwargs = {"interface": "socketcand", "host": "127.0.0.1", "port": hub.port,
-                              "channel": opts.can_channel}
+                              "channel": opts.can_channel, "tcp_tune": True}
                 fw_args = ["--mode", opts.mode, "--can-socketcand", f"127.0.0.1:{hub.port}",
                            "--can-channel", opts.can_channel]
             else:
