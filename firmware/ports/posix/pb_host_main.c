@@ -1,19 +1,31 @@
 /*
  * pb_host_main.c - pipebot-fw, the firmware as a Linux (POSIX) host program.
  *
- *   pipebot-fw [--tty PATH] [--mode lockstep|realtime]
+ *   pipebot-fw [--tty PATH | --can-socketcand HOST:PORT [--can-channel NAME]
+ *               | --can-socketcan IFACE] [--mode lockstep|realtime]
  *
- * Without --tty it creates a pseudo-terminal and prints exactly one line,
- * "PTY <path>", on stdout (flushed) for the harness to open; with --tty it
- * opens that tty (raw, 8N1; set its speed with stty) and prints nothing.
- * Then it serves the firmware application (pb_app.h) over the serial link
- * until SIGTERM or SIGINT, and exits 0.
+ * Without a link option it creates a pseudo-terminal and prints exactly one
+ * line, "PTY <path>", on stdout (flushed) for the harness to open; with
+ * --tty it opens that tty (raw, 8N1; set its speed with stty) and prints
+ * nothing. --can-socketcand connects to a socketcand server (pipebot
+ * can-hub, or the daemon) and opens channel NAME (default vcan0) in
+ * rawmode (pb_link_socketcand.h); --can-socketcan binds a raw CAN socket to
+ * a SocketCAN interface (pb_link_socketcan.h). With a CAN link it prints
+ * exactly one line, "CAN <link>" (e.g. "CAN socketcand 127.0.0.1:29536
+ * vcan0"), on stdout (flushed) once the link is ready. Then it serves the
+ * firmware application (pb_app.h) over the link until SIGTERM or SIGINT,
+ * and exits 0.
  *
- * Exit status: 0 stopped by a signal; 1 the link could not be opened or
- * failed (one line on stderr); 2 a bad argument (one line on stderr).
+ * Exit status: 0 stopped by a signal; 1 the serial link could not be
+ * opened, or a link failed (one line on stderr; the socketcand server
+ * closing the connection is such a failure: there is no reconnection);
+ * 2 a bad argument, or a CAN link that could not be opened (one line on
+ * stderr).
  */
 #include <errno.h>
 #include <signal.h>
+#include <stdbool.h>
+#include <stddef.h>
 #include <stdio.h>
 #include <string.h>
 
@@ -21,8 +33,12 @@
 #include "pb_design.h"
 #include "pb_host_loop.h"
 #include "pb_link_serial.h"
+#include "pb_link_socketcan.h"
+#include "pb_link_socketcand.h"
 
-#define USAGE "usage: pipebot-fw [--tty PATH] [--mode lockstep|realtime]"
+#define USAGE                                                                                              \
+    "usage: pipebot-fw [--tty PATH | --can-socketcand HOST:PORT [--can-channel NAME] | --can-socketcan " \
+    "IFACE] [--mode lockstep|realtime]"
 
 static volatile sig_atomic_t stop_requested;
 
@@ -54,13 +70,30 @@ static int bad_argument(const char *what, const char *arg)
 
 typedef struct {
     const char *tty;
+    const char *socketcand;  /* HOST:PORT */
+    const char *can_channel; /* NULL: vcan0 */
+    const char *socketcan;   /* interface */
     pb_run_mode_t mode;
 } args_t;
+
+static bool is_option(const char *arg)
+{
+    static const char *const options[] = {"--tty", "--mode", "--can-socketcand", "--can-channel", "--can-socketcan"};
+    for (size_t i = 0u; i < sizeof options / sizeof options[0]; ++i) {
+        if (strcmp(arg, options[i]) == 0) {
+            return true;
+        }
+    }
+    return false;
+}
 
 /* 0 to run, -1 after --help, else the exit status (2). */
 static int parse_args(int argc, char **argv, args_t *a)
 {
     a->tty = NULL;
+    a->socketcand = NULL;
+    a->can_channel = NULL;
+    a->socketcan = NULL;
     a->mode = PB_RUN_LOCKSTEP;
     for (int i = 1; i < argc; ++i) {
         const char *arg = argv[i];
@@ -68,7 +101,7 @@ static int parse_args(int argc, char **argv, args_t *a)
             (void)printf("%s\n", USAGE);
             return -1;
         }
-        if (strcmp(arg, "--tty") != 0 && strcmp(arg, "--mode") != 0) {
+        if (!is_option(arg)) {
             return bad_argument("unknown argument", arg);
         }
         if (i + 1 >= argc || argv[i + 1][0] == '\0') {
@@ -77,6 +110,12 @@ static int parse_args(int argc, char **argv, args_t *a)
         ++i;
         if (strcmp(arg, "--tty") == 0) {
             a->tty = argv[i];
+        } else if (strcmp(arg, "--can-socketcand") == 0) {
+            a->socketcand = argv[i];
+        } else if (strcmp(arg, "--can-channel") == 0) {
+            a->can_channel = argv[i];
+        } else if (strcmp(arg, "--can-socketcan") == 0) {
+            a->socketcan = argv[i];
         } else if (strcmp(argv[i], "lockstep") == 0) {
             a->mode = PB_RUN_LOCKSTEP;
         } else if (strcmp(argv[i], "realtime") == 0) {
@@ -85,6 +124,14 @@ static int parse_args(int argc, char **argv, args_t *a)
             return bad_argument("--mode must be lockstep or realtime, not", argv[i]);
         }
     }
+    if ((a->tty != NULL) + (a->socketcand != NULL) + (a->socketcan != NULL) > 1) {
+        (void)fprintf(stderr, "pipebot-fw: more than one link; choose one of --tty, --can-socketcand, "
+                              "--can-socketcan (" USAGE ")\n");
+        return 2;
+    }
+    if (a->can_channel != NULL && a->socketcand == NULL) {
+        return bad_argument("--can-channel goes with --can-socketcand; got", a->can_channel);
+    }
     return 0;
 }
 
@@ -92,6 +139,8 @@ int main(int argc, char **argv)
 {
     args_t args;
     pb_serial_t serial;
+    pb_socketcand_t socketcand;
+    pb_socketcan_t socketcan;
     pb_link_t link;
     pb_app_t app;
     pb_host_config_t cfg;
@@ -104,7 +153,18 @@ int main(int argc, char **argv)
         (void)fprintf(stderr, "pipebot-fw: cannot install signal handlers: %s\n", strerror(errno));
         return 1;
     }
-    if (args.tty != NULL) {
+    if (args.socketcand != NULL || args.socketcan != NULL) {
+        const int r = (args.socketcand != NULL)
+                          ? pb_socketcand_open(&socketcand, &link, args.socketcand,
+                                               (args.can_channel != NULL) ? args.can_channel : "vcan0")
+                          : pb_socketcan_open(&socketcan, &link, args.socketcan);
+        if (r != 0) {
+            (void)fprintf(stderr, "pipebot-fw: %s\n", (args.socketcand != NULL) ? socketcand.error : socketcan.error);
+            return 2;
+        }
+        (void)printf("CAN %s\n", link.name);
+        (void)fflush(stdout);
+    } else if (args.tty != NULL) {
         if (pb_serial_open_tty(&serial, &link, args.tty) != 0) {
             (void)fprintf(stderr, "pipebot-fw: %s: cannot open as a raw tty: %s\n", args.tty, strerror(errno));
             return 1;

@@ -1,0 +1,136 @@
+"""Shared helpers for the tests of the host firmware program (firmware/ports/posix).
+
+Import it as ``hostfw`` (pytest puts ``tests/`` on ``sys.path``, as for
+``ctools``). Nothing here is a test or a fixture, so importing it collects
+nothing and skips nothing: each test module keeps its own fixtures and
+decides what to skip.
+
+- :func:`build_host`: the program built from a design into a temporary
+  folder, with the Makefile's flags (through
+  :func:`designer.firmware_build.build_firmware`, as ``pipebot build``) or
+  with ASan/UBSan added;
+- :func:`read_line`: one announcement line from the program's stdout, with a
+  deadline;
+- :func:`limits`, :func:`random_inputs`: lockstep inputs drawn from the DBC's
+  ranges, as tests/test_host_pty.py draws them.
+
+Every wait has a deadline.
+"""
+from __future__ import annotations
+
+import os
+import random
+import selectors
+import shutil
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+import ctools
+
+FIRMWARE = ctools.REPO / "firmware"
+BUILD_TIMEOUT_S = 300.0
+
+
+class BuildSkipped(Exception):
+    """The build cannot be done here (no compiler, no sanitizers); the message says why."""
+
+
+def build_host(doc: dict[str, Any], root: Path, variant: str = "plain", cc: str = "gcc") -> tuple[Path, Path]:
+    """Build the host program of design `doc` under `root`; return (program, generated folder).
+
+    Parameters
+    ----------
+    doc : dict
+        The design document (``Design.doc``).
+    root : Path
+        An empty temporary folder; ``root/generated`` and ``root/fw-CC`` are written.
+    variant : str
+        ``"plain"``: :func:`designer.firmware_build.build_firmware` with the
+        Makefile's flags (exactly what ``pipebot build`` does);
+        ``"sanitized"``: the same Makefile with ctools.STRICT_FLAGS,
+        ctools.SANITIZE_FLAGS and ``-O1``.
+    cc : str
+        The compiler.
+
+    Raises
+    ------
+    BuildSkipped
+        `cc` or make is missing, or (sanitized) `cc` cannot build and run an
+        ASan/UBSan program here.
+    AssertionError
+        The build failed or warned.
+    """
+    from designer.commands.generate import generate
+    from designer.errors import UserError
+    from designer.firmware_build import build_firmware
+
+    if shutil.which(cc) is None:
+        raise BuildSkipped(f"{cc} is not installed")
+    if shutil.which("make") is None:
+        raise BuildSkipped("make is not installed")
+    if variant == "plain":
+        try:
+            art = build_firmware(doc, root, cc, targets=("host",))
+        except UserError as exc:
+            raise AssertionError(f"the firmware build failed: {exc}") from None
+        assert art.host_program.is_file()
+        return art.host_program, art.generated
+    if variant != "sanitized":
+        raise ValueError(f"variant must be 'plain' or 'sanitized', not {variant!r}")
+    if not ctools.sanitizers_work(cc, root):
+        raise BuildSkipped(f"{cc} cannot build and run ASan/UBSan programs here")
+    gen = root / "generated"
+    generate(doc, gen)
+    out = root / f"fw-{cc}"
+    env = {k: v for k, v in os.environ.items() if k not in ("CFLAGS", "CPPFLAGS")}
+    cmd = ["make", "-C", str(FIRMWARE), f"BUILD={root}", f"GEN={gen}", f"CC={cc}", f"OUT={out}",
+           "CFLAGS=" + " ".join((*ctools.STRICT_FLAGS, *ctools.SANITIZE_FLAGS, "-O1")), "host"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=BUILD_TIMEOUT_S, check=False, env=env)
+    assert proc.returncode == 0, f"{' '.join(cmd)}\n{proc.stdout}{proc.stderr}"
+    assert "warning" not in proc.stderr.lower(), proc.stderr
+    program = out / "pipebot-fw"
+    assert program.is_file()
+    return program, gen
+
+
+def read_line(proc: subprocess.Popen, deadline: float) -> str:
+    """One line of the program's stdout (and nothing more), or AssertionError at the deadline."""
+    sel = selectors.DefaultSelector()
+    sel.register(proc.stdout, selectors.EVENT_READ)
+    buf = b""
+    try:
+        while b"\n" not in buf:
+            left = deadline - time.monotonic()
+            assert left > 0, f"no line on stdout in time (got {buf!r}; exit {proc.poll()})"
+            if sel.select(timeout=left):
+                chunk = os.read(proc.stdout.fileno(), 256)
+                if not chunk:
+                    code = proc.poll()
+                    err = proc.stderr.read().decode(errors="replace") if code is not None else ""
+                    raise AssertionError(f"stdout closed (exit {code}): {err!r}")
+                buf += chunk
+    finally:
+        sel.close()
+    line, _, rest = buf.partition(b"\n")
+    assert rest == b"", f"more than one line on stdout: {buf!r}"
+    return line.decode()
+
+
+def limits(db, message: str) -> dict[str, int]:
+    """Largest raw magnitude of each signed signal of `message` in the (cantools) DBC."""
+    msg = db.get_message_by_name(message)
+    return {s.name: round(s.maximum / s.scale) for s in msg.signals if s.is_signed}
+
+
+def random_inputs(rng: random.Random, db) -> tuple[list[int], list[int]]:
+    """IMU and wheel speeds, mostly small (1/32 of their range), sometimes anywhere in it."""
+    imu, wheels = limits(db, "IMU"), limits(db, "WHEELS")
+
+    def draw(limit):
+        return rng.randint(-limit, limit) if rng.random() < 0.1 else rng.randint(-limit // 32, limit // 32)
+
+    x = [draw(imu[n]) for n in ("PHI", "PHIDOT", "PSI", "PSIDOT")]
+    omega = [draw(wheels[n]) for n in ("OMEGA1", "OMEGA2", "OMEGA3")]
+    return x, omega
