@@ -101,16 +101,23 @@ def open_link(opts: TransportOptions, art: Artifacts, wire: Wire, folder: Path) 
             else:
                 hub = None
                 bus_kwargs = {"interface": opts.can_interface, "channel": opts.can_channel, **opts.can_options}
-                if opts.can_interface not in ("socketcand", "virtual"):
-                    bus_kwargs.setdefault("bitrate", opts.can_bitrate)
-                fw_args = ["--mode", opts.mode, "--can-socketcan", opts.can_channel]
+                if opts.can_interface == "socketcand":  # an existing hub or socketcand daemon
+                    bus_kwargs["port"] = int(bus_kwargs.get("port", 29536))
+                    bus_kwargs.setdefault("host", "127.0.0.1")
+                    bus_kwargs.setdefault("tcp_tune", True)
+                    fw_args = ["--mode", opts.mode, "--can-socketcand", f"{bus_kwargs['host']}:{bus_kwargs['port']}",
+                               "--can-channel", opts.can_channel]
+                else:
+                    if opts.can_interface != "virtual":
+                        bus_kwargs.setdefault("bitrate", opts.can_bitrate)
+                    fw_args = ["--mode", opts.mode, "--can-socketcan", opts.can_channel]
             try:
                 bus = can.Bus(**bus_kwargs)
             except (can.CanError, OSError, ValueError, ImportError) as exc:
                 raise UserError(f"--can-interface {bus_kwargs['interface']}: cannot open the bus ({exc})") from None
             link = CanLink(bus)
             stack.callback(link.close)
-            if opts.start_firmware and (hub is not None or opts.can_interface == "socketcan"):
+            if opts.start_firmware and (hub is not None or opts.can_interface in ("socketcan", "socketcand")):
                 stack.enter_context(FirmwareProcess(art.host_program, fw_args, announce="CAN"))
                 if hub is not None and not hub.wait_for_listeners(opts.can_channel, 2, timeout=CAN_READY_TIMEOUT_S):
                     raise HilError("the firmware did not join the CAN hub within 2 s")

@@ -45,15 +45,15 @@ def torques(folder):
 @pytest.fixture(scope="module")
 def runs(paper_design, art, short_scenario, tmp_path_factory):
     out = {}
-    for transport in ("sil", "serial"):
+    for transport in ("sil", "serial", "can"):
         folder = tmp_path_factory.mktemp(transport)
         out[transport] = run(paper_design.doc, short_scenario, art, TransportOptions(transport=transport), folder)
     return out
 
 
-def test_sil_and_serial_give_the_same_torques_bit_for_bit(runs):
-    a, b = torques(runs["sil"].folder), torques(runs["serial"].folder)
-    assert len(a) == 300 and a == b
+def test_sil_serial_and_can_give_the_same_torques_bit_for_bit(runs):
+    a, b, c = (torques(runs[t].folder) for t in ("sil", "serial", "can"))
+    assert len(a) == 300 and a == b == c
     assert {t for row in a for t in row} != {"0"}  # the controller did act
 
 
@@ -167,3 +167,33 @@ def test_realtime_over_serial_reports_latency_jitter_and_deadlines(paper_design,
 def test_realtime_needs_a_firmware_clock(paper_design, art, short_scenario, tmp_path):
     with pytest.raises(UserError, match="--mode realtime"):
         run(paper_design.doc, short_scenario, art, TransportOptions("sil", mode="realtime"), tmp_path)
+
+
+def test_python_can_logger_records_a_run_over_the_hub(paper_design, art, short_scenario, tmp_path):
+    """python-can's own tool, on the same hub as harness and firmware, records the run's traffic."""
+    import signal
+    import subprocess
+    import sys
+    from hil.can_hub import CanHub
+    hub = CanHub("127.0.0.1", 0)
+    hub.start()
+    log = tmp_path / "logger.log"
+    logger = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "socketcand", "-c", "vcan0", "-f", str(log),
+                               "--bus-kwargs", "host=127.0.0.1", f"port={hub.port}"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        assert hub.wait_for_listeners("vcan0", 1, timeout=10.0)
+        opts = TransportOptions("can", can_interface="socketcand", can_options={"host": "127.0.0.1", "port": str(hub.port)})
+        r = run(paper_design.doc, short_scenario, art, opts, tmp_path / "run")
+        assert r.outcome.error is None and r.outcome.steps_done == 300
+        time.sleep(0.5)  # let the logger drain its socket
+    finally:
+        logger.send_signal(signal.SIGINT)
+        try:
+            logger.wait(10)
+        except subprocess.TimeoutExpired:
+            logger.kill()
+        hub.stop()
+    frames = list(can.LogReader(str(log)))
+    assert sum(1 for m in frames if m.arbitration_id == 0x120) == 300  # every TORQUE
+    assert sum(1 for m in frames if m.arbitration_id == 0x111) == 300  # every WHEELS
