@@ -11,14 +11,16 @@ that answers it: a firmware built from another design is refused.
 """
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
 from designer.design import short_hash
 from designer.errors import UserError
+from designer.wire import STATES
 from hil.links import Link, LinkError
 from hil.plant import Plant, params_from_design
 from hil.recorder import Recorder
@@ -29,7 +31,7 @@ from hil.wire_codec import Wire
 HANDSHAKE_TIMEOUT_S = 2.0
 HANDSHAKE_RETRY_S = 0.25
 ANSWER_TIMEOUT_S = 1.0
-STATES = ("INIT", "RUN", "SAFE", "FAULT")
+
 
 
 class HilError(UserError):
@@ -52,6 +54,34 @@ class RunOutcome:
     firmware_hash32: int | None = None
     wall_s: float = 0.0
     error: str | None = None
+
+    def note(self, name: str, raw: dict[str, int]) -> None:
+        """Book a STATUS, COUNTERS or REJECTS message from the firmware (others are ignored)."""
+        if name == "STATUS":
+            self.status = raw
+            state = STATES[raw["STATE"]]
+            if not self.states_seen or self.states_seen[-1] != state:
+                self.states_seen.append(state)
+        elif name == "COUNTERS":
+            self.counters = raw
+        elif name == "REJECTS":
+            self.rejects = raw
+
+
+@contextlib.contextmanager
+def guarded(out: RunOutcome) -> Iterator[None]:
+    """Book the run's wall time and its error (a broken link becomes a HilError)."""
+    t0 = time.monotonic()
+    try:
+        yield
+    except LinkError as exc:
+        out.error = f"the link to the firmware broke at step {out.steps_done}: {exc}"
+        raise HilError(out.error) from None
+    except HilError as exc:
+        out.error = str(exc)
+        raise
+    finally:
+        out.wall_s = time.monotonic() - t0
 
 
 def handshake(link: Link, wire: Wire, doc: dict[str, Any], v_ref_raw: int, allow_mismatch: bool,
@@ -99,13 +129,12 @@ def run_lockstep(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
     n_steps = scenario.periods(ts)
     setpoint_raw = Channel.of(doc, "SETPOINT", "V_REF", "v_ref").to_raw  # built once: it reads the wire schema
     out = RunOutcome()
-    t_start = time.monotonic()
 
     v_raw = setpoint_raw(scenario.setpoint(0.0))
     status = handshake(link, wire, doc, v_raw, allow_hash_mismatch, recorder)
     out.firmware_hash32 = status["DESIGN_HASH"]
     out.status = status
-    try:
+    with guarded(out):
         for k in range(n_steps):
             t = k * ts
             want_raw = setpoint_raw(scenario.setpoint(t))
@@ -124,14 +153,6 @@ def run_lockstep(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
             out.steps_done = k + 1
             if progress:
                 progress(k + 1, n_steps)
-    except LinkError as exc:
-        out.error = f"the link to the firmware broke at step {out.steps_done}: {exc}"
-        raise HilError(out.error) from None
-    except HilError as exc:
-        out.error = str(exc)
-        raise
-    finally:
-        out.wall_s = time.monotonic() - t_start
     return out
 
 
@@ -156,12 +177,4 @@ def _await_torque(link: Link, wire: Wire, recorder: Recorder, t: float, k: int, 
         name, raw = decoded
         if name == "TORQUE" and raw["STEP"] == k & 0xFFFF:
             return raw
-        if name == "STATUS":
-            out.status = raw
-            state = STATES[raw["STATE"]]
-            if not out.states_seen or out.states_seen[-1] != state:
-                out.states_seen.append(state)
-        elif name == "COUNTERS":
-            out.counters = raw
-        elif name == "REJECTS":
-            out.rejects = raw
+        out.note(name, raw)

@@ -22,8 +22,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from hil.links import Link, LinkError
-from hil.lockstep import STATES, HilError, RunOutcome, _send, handshake
+from hil.links import Link
+from hil.lockstep import STATES, HilError, RunOutcome, _send, guarded, handshake
 from hil.plant import Plant, params_from_design
 from hil.recorder import Recorder
 from hil.scenario import Scenario
@@ -85,15 +85,7 @@ def run_realtime(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
             if sent:
                 latencies.append(arrival - sent.pop())
             return np.array([raw["TAU1"], raw["TAU2"], raw["TAU3"]], dtype=float) * tau_lsb
-        if name == "STATUS":
-            out.status = raw
-            state = STATES[raw["STATE"]]
-            if not out.states_seen or out.states_seen[-1] != state:
-                out.states_seen.append(state)
-        elif name == "COUNTERS":
-            out.counters = raw
-        elif name == "REJECTS":
-            out.rejects = raw
+        out.note(name, raw)
         return tau
 
     latencies: list[float] = []
@@ -101,7 +93,7 @@ def run_realtime(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
     late = 0
     silent_periods = 0
     t0 = time.monotonic()
-    try:
+    with guarded(out):
         for k in range(n_steps):
             deadline = t0 + k * ts
             now = time.monotonic()
@@ -138,14 +130,6 @@ def run_realtime(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
             out.steps_done = k + 1
             if progress:
                 progress(k + 1, n_steps)
-    except LinkError as exc:
-        out.error = f"the link to the firmware broke at step {out.steps_done}: {exc}"
-        raise HilError(out.error) from None
-    except HilError as exc:
-        out.error = str(exc)
-        raise
-    finally:
-        out.wall_s = time.monotonic() - t0
     gaps = np.diff(arrivals) if len(arrivals) > 1 else np.zeros(0)
     timing = {
         "command_latency": latency_stats(latencies),

@@ -134,3 +134,28 @@ def random_inputs(rng: random.Random, db) -> tuple[list[int], list[int]]:
     x = [draw(imu[n]) for n in ("PHI", "PHIDOT", "PSI", "PSIDOT")]
     omega = [draw(wheels[n]) for n in ("OMEGA1", "OMEGA2", "OMEGA3")]
     return x, omega
+
+
+class LockstepSteps:
+    """The lockstep exchange both host-program test harnesses use.
+
+    Subclasses provide ``send(name, **raw)``, ``recv(deadline) -> (name, raw)``
+    and ``reply_timeout_s``.
+    """
+
+    reply_timeout_s = 2.0
+
+    def until_torque(self, timeout: float | None = None) -> list[tuple[str, dict[str, int]]]:
+        """Every message up to and including the next TORQUE."""
+        deadline = time.monotonic() + (self.reply_timeout_s if timeout is None else timeout)
+        got: list[tuple[str, dict[str, int]]] = []
+        while not got or got[-1][0] != "TORQUE":
+            got.append(self.recv(deadline))  # type: ignore[attr-defined]
+        return got
+
+    def step(self, k: int, x: list[int] | None, omega: list[int]) -> list[tuple[str, dict[str, int]]]:
+        """One lockstep step: IMU (unless x is None), WHEELS with STEP = k; its answer."""
+        if x is not None:
+            self.send("IMU", PHI=x[0], PHIDOT=x[1], PSI=x[2], PSIDOT=x[3])  # type: ignore[attr-defined]
+        self.send("WHEELS", OMEGA1=omega[0], OMEGA2=omega[1], OMEGA3=omega[2], STEP=k)  # type: ignore[attr-defined]
+        return self.until_torque()

@@ -143,7 +143,7 @@ class BusLink:
         return msg.arbitration_id, bytes(msg.data)
 
 
-class Harness:
+class Harness(hostfw.LockstepSteps):
     """Messages by name over a link with send(can_id, data) and recv(timeout)."""
 
     def __init__(self, link, wire: Wire) -> None:
@@ -164,18 +164,7 @@ class Harness:
             assert decoded is not None and decoded[0] in FIRMWARE_IDS, f"not from the firmware: {got}"
             return decoded
 
-    def until_torque(self, timeout: float = REPLY_TIMEOUT_S) -> list[tuple[str, dict[str, int]]]:
-        deadline = time.monotonic() + timeout
-        got = []
-        while not got or got[-1][0] != "TORQUE":
-            got.append(self.recv(deadline))
-        return got
-
-    def step(self, k: int, x: list[int] | None, omega: list[int]) -> list[tuple[str, dict[str, int]]]:
-        if x is not None:
-            self.send("IMU", PHI=x[0], PHIDOT=x[1], PSI=x[2], PSIDOT=x[3])
-        self.send("WHEELS", OMEGA1=omega[0], OMEGA2=omega[1], OMEGA3=omega[2], STEP=k)
-        return self.until_torque()
+    reply_timeout_s = REPLY_TIMEOUT_S
 
     def start_run(self, v_ref: int) -> dict[str, int]:
         self.send("SETPOINT", V_REF=v_ref, MODE=0)

@@ -21,6 +21,7 @@ import cantools
 import pytest
 
 import ctools
+from hostfw import LockstepSteps, limits as _limits, random_inputs as _random_inputs, read_line as _read_line
 from designer import bittrue, config
 from designer.commands.generate import generate
 from designer.design import make_design
@@ -75,27 +76,7 @@ def built(request, design, tmp_path_factory):
 
 # ---- the harness side ------------------------------------------------------
 
-def _read_line(proc: subprocess.Popen, deadline: float) -> str:
-    """One line of the program's stdout, or AssertionError at the deadline."""
-    sel = selectors.DefaultSelector()
-    sel.register(proc.stdout, selectors.EVENT_READ)
-    buf = b""
-    try:
-        while b"\n" not in buf:
-            left = deadline - time.monotonic()
-            assert left > 0, f"no line on stdout in time (got {buf!r})"
-            if sel.select(timeout=left):
-                chunk = os.read(proc.stdout.fileno(), 256)
-                assert chunk, f"stdout closed (exit {proc.poll()}): {proc.stderr.read().decode()!r}"
-                buf += chunk
-    finally:
-        sel.close()
-    line, _, rest = buf.partition(b"\n")
-    assert rest == b"", f"more than one line on stdout: {buf!r}"
-    return line.decode()
-
-
-class Harness:
+class Harness(LockstepSteps):
     """Frames and messages over a pyserial port: send by name, receive decoded."""
 
     def __init__(self, port, db):
@@ -132,20 +113,7 @@ class Harness:
         msg = self.by_serial[f.msg_id]
         return msg.name, msg.decode(f.data, decode_choices=False, scaling=False)
 
-    def until_torque(self, timeout: float = REPLY_TIMEOUT_S) -> list[tuple[str, dict[str, int]]]:
-        """Every message up to and including the next TORQUE."""
-        deadline = time.monotonic() + timeout
-        got = []
-        while not got or got[-1][0] != "TORQUE":
-            got.append(self.recv(deadline))
-        return got
-
-    def step(self, k: int, x: list[int] | None, omega: list[int]) -> list[tuple[str, dict[str, int]]]:
-        """One lockstep step: IMU (unless x is None), WHEELS with STEP = k; its answer."""
-        if x is not None:
-            self.send("IMU", PHI=x[0], PHIDOT=x[1], PSI=x[2], PSIDOT=x[3])
-        self.send("WHEELS", OMEGA1=omega[0], OMEGA2=omega[1], OMEGA3=omega[2], STEP=k)
-        return self.until_torque()
+    reply_timeout_s = REPLY_TIMEOUT_S
 
     def expect_silence(self, seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -206,22 +174,6 @@ def fw(built):
 
 def _by_name(answer):
     return {name: sig for name, sig in answer}
-
-
-def _limits(db, message: str) -> dict[str, int]:
-    """Largest raw magnitude of each signed signal of `message` in the DBC."""
-    msg = db.get_message_by_name(message)
-    return {s.name: round(s.maximum / s.scale) for s in msg.signals if s.is_signed}
-
-
-def _random_inputs(rng: random.Random, db) -> tuple[list[int], list[int]]:
-    """IMU and wheel speeds, mostly small (1/32 of their range), sometimes anywhere in it."""
-    imu, wheels = _limits(db, "IMU"), _limits(db, "WHEELS")
-    def draw(limit):
-        return rng.randint(-limit, limit) if rng.random() < 0.1 else rng.randint(-limit // 32, limit // 32)
-    x = [draw(imu[n]) for n in ("PHI", "PHIDOT", "PSI", "PSIDOT")]
-    omega = [draw(wheels[n]) for n in ("OMEGA1", "OMEGA2", "OMEGA3")]
-    return x, omega
 
 
 def _start_run(fw, v_ref: int):
