@@ -18,6 +18,10 @@ from designer.commands.generate import generate
 from designer.errors import UserError
 
 MAKE_TIMEOUT_S = 300.0
+CORTEX_M_TARGETS = ("cortex-m3", "cortex-m4")
+"""Microcontroller targets: the firmware image (ELF) for QEMU mps2-an385 / mps2-an386."""
+ARM_CC = "arm-none-eabi-gcc"
+ARM_INSTALL = "apt-get install --no-install-recommends gcc-arm-none-eabi libnewlib-arm-none-eabi"
 _HASH_LINE = re.compile(r'#define PB_DESIGN_HASH "([0-9a-f]{64})"')
 
 
@@ -29,6 +33,8 @@ class Artifacts:
     sil_library: Path
     generated: Path
     regenerated: bool
+    elf: Path | None = None
+    """The microcontroller image (``target`` cortex-m3/cortex-m4), else None."""
 
 
 def firmware_dir() -> Path:
@@ -46,8 +52,15 @@ def generated_hash(gen_dir: Path) -> str | None:
 
 
 def build_firmware(doc: dict[str, Any], build_dir: str | Path = "build", cc: str = "gcc",
-                   targets: tuple[str, ...] = ("host", "sil")) -> Artifacts:
+                   targets: tuple[str, ...] = ("host", "sil"), target: str = "host") -> Artifacts:
     """Regenerate ``build_dir/generated`` if it is not from ``doc``, then run make.
+
+    ``target`` "host" (the default) builds ``targets`` with ``cc`` into
+    ``build_dir/fw-CC``; "cortex-m3" or "cortex-m4" builds the
+    microcontroller image with arm-none-eabi-gcc into
+    ``build_dir/fw-cortex-mN/pipebot-fw-cortex-mN.elf`` (``Artifacts.elf``;
+    ``cc`` and ``targets`` are then not used, and ``host_program`` and
+    ``sil_library`` name where a host build would put them).
 
     Raises
     ------
@@ -55,11 +68,15 @@ def build_firmware(doc: dict[str, Any], build_dir: str | Path = "build", cc: str
         When the compiler is missing or the build fails (the message carries
         the compiler's last lines).
     """
+    if target != "host" and target not in CORTEX_M_TARGETS:
+        raise UserError(f"--target {target}: choose one of host, {', '.join(CORTEX_M_TARGETS)}")
     build = Path(build_dir).resolve()
     gen = build / "generated"
     regenerated = generated_hash(gen) != doc["design_hash"]
     if regenerated:
         generate(doc, gen)
+    if target in CORTEX_M_TARGETS:
+        return _build_cortex_m(build, gen, regenerated, target, cc)
     if shutil.which(cc) is None:
         raise UserError(f"--cc {cc}: no such compiler on PATH; install it or choose gcc/clang")
     if shutil.which("make") is None:
@@ -75,3 +92,24 @@ def build_firmware(doc: dict[str, Any], build_dir: str | Path = "build", cc: str
         tail = " | ".join((result.stderr or result.stdout).strip().splitlines()[-3:])
         raise UserError(f"the firmware build failed with {cc}: {tail}")
     return Artifacts(out / "pipebot-fw", out / "libpipebot_sil.so", gen, regenerated)
+
+
+def _build_cortex_m(build: Path, gen: Path, regenerated: bool, target: str, cc: str) -> Artifacts:
+    """make cortex-m3|cortex-m4 (firmware/Makefile's cortex-m section)."""
+    if shutil.which(ARM_CC) is None:
+        raise UserError(f"--target {target} needs {ARM_CC}, which is not installed; `{ARM_INSTALL}`")
+    if shutil.which("make") is None:
+        raise UserError("make is not installed; `apt-get install make`")
+    out = build / f"fw-{target}"
+    env = {k: v for k, v in os.environ.items() if k not in ("CFLAGS", "CPPFLAGS", "CM_CFLAGS")}
+    cmd = ["make", "-s", "-C", str(firmware_dir()), f"BUILD={build}", f"GEN={gen}", f"OUT={out}", target]
+    try:
+        result = subprocess.run(cmd, capture_output=True, text=True, timeout=MAKE_TIMEOUT_S, env=env)
+    except subprocess.TimeoutExpired:
+        raise UserError(f"the firmware build took longer than {MAKE_TIMEOUT_S:g} s and was stopped") from None
+    if result.returncode != 0:
+        tail = " | ".join((result.stderr or result.stdout).strip().splitlines()[-3:])
+        raise UserError(f"the {target} firmware build failed: {tail}")
+    host = build / f"fw-{Path(cc).name}"
+    return Artifacts(host / "pipebot-fw", host / "libpipebot_sil.so", gen, regenerated,
+                     elf=out / f"pipebot-fw-{target}.elf")

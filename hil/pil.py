@@ -39,9 +39,10 @@ framing but with ids the DBC does not use, which the harness ignores:
   round(ticks * 40 / 2^N)`` (:func:`ticks_to_instructions`; exact, because a
   tick is shorter than an instruction: 2^7 ns = 3.2 ticks, and the
   rounding error of a tick count is below one tick). The count covers the
-  instructions from the first SysTick read (exclusive) to the second
-  (inclusive): the call, the argument set-up and pb_ctrl_step_q itself;
-  tests/test_pil.py checks it against an instruction trace.
+  instructions from the first SysTick read to the second: pb_ctrl_step_q
+  itself plus 4 of the wrapper (the first read, reloading and storing the
+  5th argument, the call); tests/test_pil.py checks it against an
+  instruction trace.
 - ``0x7D PIL_FAULT`` / ``0x7C PIL_UNEXPECTED``: the firmware faulted and
   stopped; reading them raises :class:`FirmwareFault` (a
   :class:`hil.links.LinkError`, so a run records it and keeps its results).
@@ -335,9 +336,11 @@ class QemuFirmware:
     frame_log : path, optional
         Passed to :class:`CyclePort`.
 
-    :meth:`start` (or ``with``) returns... see there; ``port`` is the
-    :class:`CyclePort`, ``raw_port`` the pyserial object, ``hello`` the
-    firmware's answer, ``url`` the pyserial URL.
+    :meth:`start` returns the :class:`CyclePort` (a pyserial port, tapped);
+    ``with QemuFirmware(...) as q`` starts it and gives the QemuFirmware,
+    whose ``port`` is that CyclePort, ``raw_port`` the pyserial object
+    itself, ``hello`` the firmware's PIL_HELLO answer and ``url`` the
+    pyserial URL. :meth:`stop` (or leaving the ``with``) always ends QEMU.
     """
 
     def __init__(self, elf: str | Path, core: str = "cortex-m3", mode: str = "lockstep", wire=None,
@@ -483,9 +486,11 @@ class QemuFirmware:
         self.port.write(encode_frame(PIL_HELLO_ID, 0, b""))
         deadline = time.monotonic() + timeout
         while len(self.port.collector.hellos) == n:
-            if time.monotonic() > deadline:
+            left = deadline - time.monotonic()
+            if left <= 0:
                 raise PilError(f"no PIL_HELLO answer within {timeout:g} s")
-            self.port.read(64)
+            self.port.timeout = min(left, 0.05)  # whatever a reader left there, wait briefly
+            self.port.read(max(1, self.port.in_waiting))
         return self.port.collector.hellos[-1]
 
     # ---- stop

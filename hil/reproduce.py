@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib.resources
 import json
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +27,7 @@ from hil.plots import fig4
 from hil.session import RunResult, TransportOptions, run
 
 PAPER_SCENARIOS = ("paper-1", "paper-2", "paper-3")
+PIL_CORE = "cortex-m3"
 
 
 @dataclass
@@ -46,7 +47,7 @@ class Row:
         if vals and not any(vals):
             return "does not hold"
         failing = [k for k, v in self.passed.items() if v is False]
-        return "partly (not: " + ", ".join(failing) + ")" if vals else "not measured"
+        return "partly (not: " + ", ".join(failing) + ")" if vals else "not a claim"
 
 
 def published_gain() -> np.ndarray:
@@ -93,8 +94,19 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", plot: bool = True
     generate(design.doc, out / "build" / "generated")
     art = build_firmware(design.doc, out / "build", cc)
     progress(f"firmware built with {cc}: {art.host_program}")
+    notes: list[str] = []
+    if "pil" in transports:
+        missing = pil_missing()
+        if missing:
+            transports = [t for t in transports if t != "pil"]
+            notes.append(f"pil column left out: {missing}")
+            progress(notes[-1])
+        else:
+            art = replace(art, elf=build_firmware(design.doc, out / "build", target=PIL_CORE).elf)
+            progress(f"{PIL_CORE} image built: {art.elf}")
 
     columns = ["float model", *transports]
+    instructions: dict[str, Any] = {}
     rows: list[Row] = [gain_row(design, transports)]
     runs: dict[str, dict[str, Any]] = {}
     float_arrays = {}
@@ -112,6 +124,8 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", plot: bool = True
                                plot=plot)
             runs.setdefault(name, {})[t] = r
             results[t] = r.checks
+            if "instructions_per_step" in r.timing:
+                instructions[name] = r.timing["instructions_per_step"]
             if r.outcome.error:
                 errors[f"{name} over {t}"] = r.outcome.error
             progress(f"{name} over {t}: {r.outcome.steps_done} steps, "
@@ -128,6 +142,8 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", plot: bool = True
                     row.measured[col], row.passed[col] = "no run", False
             rows.append(row)
     rows.append(_initial_range_row(rows, columns))
+    if instructions:
+        rows.append(_instructions_row(instructions, columns))
     bitexact = _bit_identical(runs, transports)
     if plot:
         ref = transports[0] if transports else None
@@ -136,6 +152,7 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", plot: bool = True
         fig4(series, _arrays(runs["paper-3"][ref].folder) if ref else float_arrays["paper-3"], out / "fig4.png",
              "pipebot reproduce: Fig. 4 (torques: iteration 3)")
     table = {"design_hash": design.hash, "columns": columns, "errors": errors, "bit_identical": bitexact,
+             "notes": notes, "instructions_per_step": instructions,
              "rows": [{"claim": r.claim, "paper": r.paper, "measured": r.measured, "passed": r.passed,
                        "verdict": r.verdict} for r in rows]}
     (out / "reproduction.json").write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
@@ -161,6 +178,29 @@ def _bit_identical(runs: dict[str, dict[str, RunResult]], transports: list[str])
         out[name] = all(all(np.array_equal(ref[f"tau{i}_Nm"], a[f"tau{i}_Nm"]) for i in (1, 2, 3))
                         for a in torques.values())
     return out
+
+
+def pil_missing() -> str | None:
+    """Why the pil column cannot run here, or None when it can."""
+    import shutil
+
+    for tool, package in (("qemu-system-arm", "qemu-system-arm"), ("arm-none-eabi-gcc", "gcc-arm-none-eabi")):
+        if shutil.which(tool) is None:
+            return f"{tool} is not installed (apt-get install --no-install-recommends {package})"
+    return None
+
+
+def _instructions_row(instructions: dict[str, Any], columns: list[str]) -> Row:
+    """Not a claim of the paper: the cost of a control step on the emulated Cortex-M."""
+    row = Row(f"instructions per control step on {PIL_CORE} (min/median/max; not in the paper)", "-")
+    worst = [v for v in instructions.values() if v["steps"]]
+    for col in columns:
+        row.passed[col] = None
+        row.measured[col] = ""
+    if worst:
+        row.measured["pil"] = (f"{min(v['min'] for v in worst)}/{sorted(v['median'] for v in worst)[len(worst) // 2]:g}/"
+                               f"{max(v['max'] for v in worst)}")
+    return row
 
 
 def _initial_range_row(rows: list[Row], columns: list[str]) -> Row:
@@ -201,6 +241,8 @@ def markdown(table: dict[str, Any], design: Design) -> str:
                         "NOT bit-identical: " + ", ".join(k for k, v in table["bit_identical"].items() if not v)))
     for where, err in table["errors"].items():
         lines.append(f"- {where}: {err}")
+    for note in table["notes"]:
+        lines.append(f"- {note}")
     lines += ["", "Metric definitions: hil/metrics.py; the claims as checks: hil/scenarios/paper-*.toml;",
               "the paper's inconsistencies and the readings implemented: docs/errata.md.", ""]
     return "\n".join(lines)

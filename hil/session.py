@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import contextlib
+import statistics
 import sys
 import time
 from dataclasses import dataclass, field
@@ -30,7 +31,7 @@ from hil.scenario import Scenario
 from hil.sil import SilApp, load_library
 from hil.wire_codec import Wire
 
-TRANSPORTS = ("sil", "serial", "can")
+TRANSPORTS = ("sil", "serial", "can", "pil")
 CAN_READY_TIMEOUT_S = 2.0
 
 
@@ -47,6 +48,7 @@ class TransportOptions:
     can_options: dict[str, str] = field(default_factory=dict)
     start_firmware: bool = True         # False: the firmware runs elsewhere (a board)
     mode: str = "lockstep"              # or "realtime": the firmware on its own clock
+    core: str = "cortex-m3"             # pil: the emulated microcontroller (or cortex-m4)
 
 
 @dataclass
@@ -67,9 +69,27 @@ class RunResult:
 
 
 @contextlib.contextmanager
-def open_link(opts: TransportOptions, art: Artifacts, wire: Wire, folder: Path) -> Iterator[Link]:
-    """The link to the firmware; starts (and always stops) whatever it needs."""
+def open_link(opts: TransportOptions, art: Artifacts, wire: Wire, folder: Path,
+              extras: dict[str, Any] | None = None) -> Iterator[Link]:
+    """The link to the firmware; starts (and always stops) whatever it needs.
+
+    For pil, ``extras["qemu"]`` receives the :class:`hil.pil.QemuFirmware`
+    (its instruction counts are read after the run).
+    """
     with contextlib.ExitStack() as stack:
+        if opts.transport == "pil":
+            from hil.pil import QemuFirmware
+
+            if art.elf is None:
+                raise UserError(f"--transport pil: no {opts.core} image; build it with `pipebot build --target {opts.core}`")
+            qemu = stack.enter_context(QemuFirmware(art.elf, opts.core, mode=opts.mode, wire=wire))
+            if extras is not None:
+                extras["qemu"] = qemu
+            ids = {m.can_id & 0xFF: m.can_id for m in wire.by_name.values()}
+            link = SerialLink(qemu.port, ids, folder / "serial_frames.log")
+            stack.callback(link.close)
+            yield link
+            return
         if opts.transport == "sil":
             yield SilLink(SilApp(load_library(art.sil_library)))
             return
@@ -126,15 +146,26 @@ def open_link(opts: TransportOptions, art: Artifacts, wire: Wire, folder: Path) 
         raise UserError(f"--transport {opts.transport}: choose one of {', '.join(TRANSPORTS)}")
 
 
+def instruction_stats(counts: list[tuple[int, int]], core: str) -> dict[str, Any]:
+    """Min, median and max instructions per control step (PIL, QEMU -icount)."""
+    values = [n for _, n in counts]
+    if not values:
+        return {"core": core, "steps": 0, "min": None, "median": None, "max": None}
+    return {"core": core, "steps": len(values), "min": min(values), "median": statistics.median(values),
+            "max": max(values)}
+
+
 def budget_lines(opts: TransportOptions, wire: Wire, rate: float) -> list[str]:
     """The link budget of this transport, refused in one line when it does not fit."""
     if opts.transport == "can":
         return [link_budget.check(link_budget.can_budget(wire, rate, opts.can_bitrate)).line()]
-    if opts.transport == "serial":
+    if opts.transport in ("serial", "pil"):
         b = link_budget.serial_budget(wire, rate, opts.baud)
         if opts.port is not None:  # a real UART paces by baud; a pseudo-terminal does not
             link_budget.check(b)
-        return [b.line() + ("" if opts.port else " (pseudo-terminal: not paced)")]
+        paced = opts.port is not None and opts.transport == "serial"
+        note = "" if paced else (" (QEMU's UART: not paced)" if opts.transport == "pil" else " (pseudo-terminal: not paced)")
+        return [b.line() + note]
     return []
 
 
@@ -170,13 +201,16 @@ def run(doc: dict[str, Any], scenario: Scenario, art: Artifacts, opts: Transport
     recorder = Recorder(folder, opts.can_channel)
     outcome = RunOutcome()
     timing: dict[str, Any] = {}
+    extras: dict[str, Any] = {}
     try:
-        with open_link(opts, art, wire, folder) as link:
+        with open_link(opts, art, wire, folder, extras) as link:
             show = _progress(f"{scenario.name} over {opts.transport}")
             if opts.mode == "realtime":
                 outcome, timing = run_realtime(doc, scenario, link, wire, recorder, allow_hash_mismatch, show)
             else:
                 outcome = run_lockstep(doc, scenario, link, wire, recorder, allow_hash_mismatch, show)
+            if "qemu" in extras:
+                timing["instructions_per_step"] = instruction_stats(extras["qemu"].instructions(), opts.core)
     except HashMismatch:
         raise
     except (HilError, LinkError) as exc:

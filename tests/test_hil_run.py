@@ -197,3 +197,21 @@ def test_python_can_logger_records_a_run_over_the_hub(paper_design, art, short_s
     frames = list(can.LogReader(str(log)))
     assert sum(1 for m in frames if m.arbitration_id == 0x120) == 300  # every TORQUE
     assert sum(1 for m in frames if m.arbitration_id == 0x111) == 300  # every WHEELS
+
+
+@pytest.mark.parametrize("name", ["paper-1", "paper-2", "paper-3"])
+def test_pil_torques_equal_sil_bit_for_bit(paper_design, art, name, tmp_path):
+    """The emulated Cortex-M3 (QEMU) answers every step of the paper's scenarios exactly as the SIL library."""
+    from hil.reproduce import pil_missing
+    missing = pil_missing()
+    if missing:
+        pytest.skip(missing)
+    from dataclasses import replace
+    art_m3 = replace(art, elf=build_firmware(paper_design.doc, art.generated.parent, target="cortex-m3").elf)
+    sc = scenarios.load(name)
+    sil = run(paper_design.doc, sc, art_m3, TransportOptions("sil"), tmp_path / "sil", plot=False)
+    pil = run(paper_design.doc, sc, art_m3, TransportOptions("pil"), tmp_path / "pil", plot=False)
+    assert pil.outcome.error is None
+    assert torques(tmp_path / "pil") == torques(tmp_path / "sil") and len(torques(tmp_path / "sil")) == 2000
+    ins = pil.timing["instructions_per_step"]
+    assert ins["steps"] == 2000 and 300 < ins["min"] <= ins["median"] <= ins["max"] < 2000

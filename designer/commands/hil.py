@@ -30,7 +30,9 @@ def add_transport_arguments(p: argparse.ArgumentParser) -> None:
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("hil", help="run a scenario against the firmware (sil, serial or CAN) and check it")
     p.add_argument("--scenario", default="paper-3", help="built-in name (paper-1..3) or a TOML file (default paper-3)")
-    p.add_argument("--transport", choices=("sil", "serial", "can"), default="sil")
+    p.add_argument("--transport", choices=("sil", "serial", "can", "pil"), default="sil",
+                   help="pil: the Cortex-M image in QEMU over its emulated UART")
+    p.add_argument("--core", choices=("cortex-m3", "cortex-m4"), default="cortex-m3", help="pil: the microcontroller")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                    help="lockstep: the harness owns the clock (bit-for-bit repeatable); realtime: the firmware "
                         "runs on its own clock and the plant on the wall clock (latency, jitter, deadlines)")
@@ -50,7 +52,8 @@ def transport_options(args: argparse.Namespace, transport: str):
         extra[key] = value
     return TransportOptions(transport=transport, port=args.port, baud=args.baud, can_interface=args.can_interface,
                             can_channel=args.can_channel, can_bitrate=args.can_bitrate, can_options=extra,
-                            start_firmware=not args.external_firmware, mode=getattr(args, "mode", "lockstep"))
+                            start_firmware=not args.external_firmware, mode=getattr(args, "mode", "lockstep"),
+                            core=getattr(args, "core", "cortex-m3"))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -60,6 +63,10 @@ def run(args: argparse.Namespace) -> int:
     doc = load_design(args.design)
     sc = scenarios.load(args.scenario)
     art = build_firmware(doc, args.build_dir, args.cc)
+    if args.transport == "pil":
+        from dataclasses import replace
+
+        art = replace(art, elf=build_firmware(doc, args.build_dir, target=args.core).elf)
     folder = Path(args.output) if args.output else Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{sc.name}-{args.transport}"
     result = run_session(doc, sc, art, transport_options(args, args.transport), folder, args.allow_hash_mismatch)
     for line in result.budget:
@@ -74,6 +81,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"  command latency median {lat['median_ms']:.3f} ms, p99 {lat['p99_ms']:.3f} ms, max {lat['max_ms']:.3f} ms; "
               f"jitter {j['std']:.3f} ms std; late periods {result.timing['harness_late_periods']}, "
               f"firmware overruns {result.timing['firmware_overruns']}")
+    ins = result.timing.get("instructions_per_step") if result.timing else None
+    if ins and ins["steps"]:
+        print(f"  {ins['core']}: {ins['min']} / {ins['median']:g} / {ins['max']} instructions per control step "
+              f"(min / median / max over {ins['steps']} steps, QEMU -icount)")
     for c in result.checks:
         print(f"  {'PASS' if c.passed else 'FAIL'}  {c.name}: {c.metric} = {_fmt(c.measured)} (needs {c.compare} {c.threshold})")
     print(f"results in {folder}/")

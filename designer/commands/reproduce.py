@@ -12,7 +12,8 @@ from designer.errors import UserError
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("reproduce", help="design, generate, build and run paper-1..3 over each transport; "
                                          "print the paper's claims beside what was measured")
-    p.add_argument("--transports", default="sil,serial,can", help="comma-separated (default sil,serial,can)")
+    p.add_argument("--transports", default="sil,serial,can,pil",
+                   help="comma-separated (default sil,serial,can,pil; pil is left out, saying so, without QEMU)")
     p.add_argument("-o", "--output", metavar="DIR", default="runs/reproduce", help="default: runs/reproduce/")
     p.add_argument("--cc", default="gcc", help="C compiler for the firmware (default gcc)")
     p.add_argument("--json", action="store_true", help="print the table as JSON")
@@ -52,3 +53,5 @@ def print_table(table: dict) -> None:
         print(f"{name}: torques {'bit-identical' if same else 'DIFFER'} over {', '.join(cols[1:])}")
     for where, err in table["errors"].items():
         print(f"{where}: {err}")
+    for note in table.get("notes", []):
+        print(note)
