@@ -79,37 +79,36 @@ def build_firmware(doc: dict[str, Any], build_dir: str | Path = "build", cc: str
         return _build_cortex_m(build, gen, regenerated, target, cc)
     if shutil.which(cc) is None:
         raise UserError(f"--cc {cc}: no such compiler on PATH; install it or choose gcc/clang")
+    out = build / f"fw-{Path(cc).name}"
+    _make(build, gen, out, [f"CC={cc}", *targets], f"with {cc}")
+    return Artifacts(out / "pipebot-fw", out / "libpipebot_sil.so", gen, regenerated)
+
+
+def _make(build: Path, gen: Path, out: Path, args: list[str], what: str) -> None:
+    """Run firmware/Makefile, bounded; a failure is one line with the compiler's last lines.
+
+    CFLAGS and friends from the environment are dropped: the Makefile's
+    strict flags are the contract (pass CFLAGS to make by hand to change them).
+    """
     if shutil.which("make") is None:
         raise UserError("make is not installed; `apt-get install make`")
-    out = build / f"fw-{Path(cc).name}"
-    env = {k: v for k, v in os.environ.items() if k not in ("CFLAGS", "CPPFLAGS")}
-    cmd = ["make", "-s", "-C", str(firmware_dir()), f"BUILD={build}", f"GEN={gen}", f"OUT={out}", f"CC={cc}", *targets]
+    env = {k: v for k, v in os.environ.items() if k not in ("CFLAGS", "CPPFLAGS", "CM_CFLAGS")}
+    cmd = ["make", "-s", "-C", str(firmware_dir()), f"BUILD={build}", f"GEN={gen}", f"OUT={out}", *args]
     try:
         result = subprocess.run(cmd, capture_output=True, text=True, timeout=MAKE_TIMEOUT_S, env=env)
     except subprocess.TimeoutExpired:
         raise UserError(f"the firmware build took longer than {MAKE_TIMEOUT_S:g} s and was stopped") from None
     if result.returncode != 0:
         tail = " | ".join((result.stderr or result.stdout).strip().splitlines()[-3:])
-        raise UserError(f"the firmware build failed with {cc}: {tail}")
-    return Artifacts(out / "pipebot-fw", out / "libpipebot_sil.so", gen, regenerated)
+        raise UserError(f"the firmware build failed {what}: {tail}")
 
 
 def _build_cortex_m(build: Path, gen: Path, regenerated: bool, target: str, cc: str) -> Artifacts:
     """make cortex-m3|cortex-m4 (firmware/Makefile's cortex-m section)."""
     if shutil.which(ARM_CC) is None:
         raise UserError(f"--target {target} needs {ARM_CC}, which is not installed; `{ARM_INSTALL}`")
-    if shutil.which("make") is None:
-        raise UserError("make is not installed; `apt-get install make`")
     out = build / f"fw-{target}"
-    env = {k: v for k, v in os.environ.items() if k not in ("CFLAGS", "CPPFLAGS", "CM_CFLAGS")}
-    cmd = ["make", "-s", "-C", str(firmware_dir()), f"BUILD={build}", f"GEN={gen}", f"OUT={out}", target]
-    try:
-        result = subprocess.run(cmd, capture_output=True, text=True, timeout=MAKE_TIMEOUT_S, env=env)
-    except subprocess.TimeoutExpired:
-        raise UserError(f"the firmware build took longer than {MAKE_TIMEOUT_S:g} s and was stopped") from None
-    if result.returncode != 0:
-        tail = " | ".join((result.stderr or result.stdout).strip().splitlines()[-3:])
-        raise UserError(f"the {target} firmware build failed: {tail}")
+    _make(build, gen, out, [target], f"for {target}")
     host = build / f"fw-{Path(cc).name}"
     return Artifacts(host / "pipebot-fw", host / "libpipebot_sil.so", gen, regenerated,
                      elf=out / f"pipebot-fw-{target}.elf")

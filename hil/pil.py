@@ -72,6 +72,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from designer.errors import UserError
+from hil.firmware_proc import terminate
 from hil.framing import Frame, FrameParser, encode_frame
 from hil.links import LinkError, read_frame_log
 
@@ -508,14 +509,7 @@ class QemuFirmware:
         self.port = self.raw_port = None
         code = None
         if self.proc is not None:
-            if self.proc.poll() is None:
-                self.proc.terminate()
-                try:
-                    self.proc.wait(STOP_TIMEOUT_S)
-                except subprocess.TimeoutExpired:
-                    self.proc.kill()
-                    self.proc.wait(STOP_TIMEOUT_S)
-            code = self.proc.returncode
+            code = terminate(self.proc, STOP_TIMEOUT_S)
         if self._stderr is not None:
             self._stderr.close()
             self._stderr = None
