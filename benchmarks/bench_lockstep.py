@@ -7,7 +7,8 @@ the run loop (handshake and process start-up excluded: ``metrics.json``'s
 ``steps_per_s``). Real-time factor = steps per second / 1,000. Then one
 profiled sil run says where the time goes (cProfile, by module).
 
-Run: ``python benchmarks/bench_lockstep.py [--transports sil,serial,can] [--repeat 5]``
+Run: ``python benchmarks/bench_lockstep.py [--transports sil,serial,can,pil] [--repeat 5]``
+(pil needs qemu-system-arm and arm-none-eabi-gcc).
 """
 from __future__ import annotations
 
@@ -30,13 +31,16 @@ from hil.session import TransportOptions, run
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--transports", default="sil,serial,can")
+    ap.add_argument("--transports", default="sil,serial,can,pil")
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     design = make_design(config.load(preset="paper"))
     sc = scenario.load("paper-3")
     with tempfile.TemporaryDirectory() as tmp:
         art = build_firmware(design.doc, Path(tmp) / "build", "gcc")
+        if "pil" in args.transports:
+            from dataclasses import replace
+            art = replace(art, elf=build_firmware(design.doc, Path(tmp) / "build", target="cortex-m3").elf)
         print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
               f"Python {platform.python_version()}, load {os.getloadavg()[0]:.2f}")
         print("| transport | median steps/s | x real time (1 kHz) | runs |")
