@@ -10,16 +10,16 @@ import numpy as np
 
 from designer import controller
 from designer.design import Design
-from hil.plant import Plant
+from hil.plant import HIL_SUBSTEPS, Plant
 from hil.recorder import COLUMNS
 from hil.scenario import Scenario
 
 
-def run(sc: Scenario, design: Design) -> dict[str, np.ndarray]:
-    """The trajectory as arrays named like trajectories.csv's columns."""
+def run(sc: Scenario, design: Design, substeps: int = HIL_SUBSTEPS) -> dict[str, np.ndarray]:
+    """The trajectory as arrays named like trajectories.csv's columns (the runners' sub-steps by default)."""
     ts = design.pid.ts
     limit = design.doc["pid"]["torque_limit_Nm"]
-    plant = Plant(sc.params(design.params), sc.initial_state())
+    plant = Plant(sc.params(design.params), sc.initial_state(), substeps)
     state = controller.FloatControllerState()
     rows = []
     for k in range(sc.periods(ts)):

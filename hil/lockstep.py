@@ -22,7 +22,7 @@ from designer.design import short_hash
 from designer.errors import UserError
 from designer.wire import STATES
 from hil.links import Link, LinkError
-from hil.plant import Plant, params_from_design
+from hil.plant import HIL_SUBSTEPS, Plant, params_from_design
 from hil.recorder import Recorder
 from hil.scenario import Scenario
 from hil.sensors import Channel, Sensors
@@ -123,7 +123,7 @@ def run_lockstep(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
     """
     rate = float(doc["sampled"]["rate_hz"])
     ts = 1.0 / rate
-    plant = Plant(scenario.params(params_from_design(doc)), scenario.initial_state())
+    plant = Plant(scenario.params(params_from_design(doc)), scenario.initial_state(), HIL_SUBSTEPS)
     sensors = Sensors(doc, scenario.sensors)
     tau_lsb = wire.scale("TORQUE", "TAU1")
     n_steps = scenario.periods(ts)

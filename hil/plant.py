@@ -26,6 +26,16 @@ from designer import model as _model
 from designer.model import RobotParams
 
 
+# Sub-steps the HIL runners use. RK4 with 2 sub-steps per 1 ms period (h = 0.5
+# ms, h * 1666 rad/s = 0.83 for the fastest closed-loop pole) follows the
+# 40-sub-step solution of paper-3 in closed loop to 3e-11 rad, 5e-9 rad/s and
+# 6e-8 N*m: over 10^4 times below the state signals' LSBs on the wire (angle
+# 3.1e-5 rad, rate 9.8e-4 rad/s) and 8,000 times below the torque LSB
+# (4.9e-4 N*m), at a fifth of the cost of 10
+# (tests/test_plant.py::test_hil_substeps_follow_a_fine_solution).
+HIL_SUBSTEPS = 2
+
+
 def params_from_design(doc: dict[str, Any], flow_velocity_mps: float | None = None) -> RobotParams:
     """The robot, pipe and flow parameters a design was made for.
 

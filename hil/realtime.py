@@ -24,7 +24,7 @@ import numpy as np
 
 from hil.links import Link
 from hil.lockstep import STATES, HilError, RunOutcome, _send, guarded, handshake
-from hil.plant import Plant, params_from_design
+from hil.plant import HIL_SUBSTEPS, Plant, params_from_design
 from hil.recorder import Recorder
 from hil.scenario import Scenario
 from hil.sensors import Channel, Sensors
@@ -56,7 +56,7 @@ def run_realtime(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
                  progress: Callable[[int, int], None] | None = None) -> tuple[RunOutcome, dict[str, Any]]:
     """Run ``scenario`` in real time; returns the outcome and the timing figures."""
     ts = 1.0 / float(doc["sampled"]["rate_hz"])
-    plant = Plant(scenario.params(params_from_design(doc)), scenario.initial_state())
+    plant = Plant(scenario.params(params_from_design(doc)), scenario.initial_state(), HIL_SUBSTEPS)
     sensors = Sensors(doc, scenario.sensors)
     tau_lsb = wire.scale("TORQUE", "TAU1")
     n_steps = scenario.periods(ts)

@@ -180,3 +180,18 @@ def test_paper_3_torque_of_wheel_3_converges_later_than_claimed(paper_runs):
     assert m["tau1_converge_s"] <= 0.02 and m["tau2_converge_s"] <= 0.02
     assert 0.02 < m["tau3_converge_s"] < 0.1
     assert m["tau_final_max_abs_Nm"] < 0.03 and m["tau_ripple_dev_Nm"] <= 0.03
+
+
+def test_hil_substeps_follow_a_fine_solution(paper_design):
+    """HIL_SUBSTEPS follow the 40-sub-step closed loop (paper-3) to 1/10^4 of each state LSB, 1/5000 of the torque LSB."""
+    from hil.plant import HIL_SUBSTEPS
+    sc = scenario.load("paper-3")
+    coarse = float_model.run(sc, paper_design, HIL_SUBSTEPS)
+    fine = float_model.run(sc, paper_design, 40)
+    f = paper_design.fixed.formats
+    lsb = {"phi_rad": f["phi"].lsb, "psi_rad": f["psi"].lsb, "phidot_radps": f["phidot"].lsb,
+           "psidot_radps": f["psidot"].lsb, "v_mps": f["omega"].lsb * paper_design.params.wheel_radius_m}
+    for name, q in lsb.items():
+        assert np.abs(coarse[name] - fine[name]).max() < q / 1e4, name
+    for i in (1, 2, 3):
+        assert np.abs(coarse[f"tau{i}_Nm"] - fine[f"tau{i}_Nm"]).max() < f["tau"].lsb / 5e3
