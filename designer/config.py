@@ -8,7 +8,6 @@ from __future__ import annotations
 import difflib
 import importlib.resources
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -16,6 +15,7 @@ from typing import Any, Callable
 import numpy as np
 
 from designer.errors import ConfigError
+from designer.tomlfile import parse_validated
 
 
 def _positive(v: float) -> str | None:
@@ -270,14 +270,7 @@ def preset_text(name: str) -> str:
 
 def parse(text: str, source: str) -> Config:
     """Parse and validate TOML text."""
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
-    try:
-        return validate(raw, source)
-    except ConfigError as exc:
-        raise ConfigError(f"{source}: {exc}") from None
+    return parse_validated(text, source, validate, ConfigError)
 
 
 def load(path: str | Path | None = None, preset: str | None = None) -> Config:

@@ -111,7 +111,6 @@ bounded join.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import selectors
 import signal

@@ -107,6 +107,15 @@ def handshake(link: Link, wire: Wire, doc: dict[str, Any], v_ref_raw: int, allow
     raise HilError(f"the firmware did not answer the set-point with a STATUS within {HANDSHAKE_TIMEOUT_S:g} s")
 
 
+def rig(doc: dict[str, Any], scenario: Scenario, wire: Wire):
+    """What both runners set up: period, plant, sensors, torque LSB, step count, set-point encoder."""
+    ts = 1.0 / float(doc["sampled"]["rate_hz"])
+    plant = Plant(scenario.params(params_from_design(doc)), scenario.initial_state(), HIL_SUBSTEPS)
+    setpoint_raw = Channel.of(doc, "SETPOINT", "V_REF", "v_ref").to_raw  # built once: it reads the wire schema
+    return (ts, plant, Sensors(doc, scenario.sensors), wire.scale("TORQUE", "TAU1"), scenario.periods(ts),
+            setpoint_raw)
+
+
 def run_lockstep(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire, recorder: Recorder,
                  allow_hash_mismatch: bool = False,
                  progress: Callable[[int, int], None] | None = None) -> RunOutcome:
@@ -121,19 +130,11 @@ def run_lockstep(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
         When the firmware does not answer a step within ANSWER_TIMEOUT_S,
         reports another design, or the link breaks.
     """
-    rate = float(doc["sampled"]["rate_hz"])
-    ts = 1.0 / rate
-    plant = Plant(scenario.params(params_from_design(doc)), scenario.initial_state(), HIL_SUBSTEPS)
-    sensors = Sensors(doc, scenario.sensors)
-    tau_lsb = wire.scale("TORQUE", "TAU1")
-    n_steps = scenario.periods(ts)
-    setpoint_raw = Channel.of(doc, "SETPOINT", "V_REF", "v_ref").to_raw  # built once: it reads the wire schema
+    ts, plant, sensors, tau_lsb, n_steps, setpoint_raw = rig(doc, scenario, wire)
     out = RunOutcome()
-
     v_raw = setpoint_raw(scenario.setpoint(0.0))
-    status = handshake(link, wire, doc, v_raw, allow_hash_mismatch, recorder)
-    out.firmware_hash32 = status["DESIGN_HASH"]
-    out.status = status
+    out.status = handshake(link, wire, doc, v_raw, allow_hash_mismatch, recorder)
+    out.firmware_hash32 = out.status["DESIGN_HASH"]
     with guarded(out):
         for k in range(n_steps):
             t = k * ts

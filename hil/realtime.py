@@ -23,11 +23,9 @@ from typing import Any, Callable
 import numpy as np
 
 from hil.links import Link
-from hil.lockstep import STATES, HilError, RunOutcome, _send, guarded, handshake
-from hil.plant import HIL_SUBSTEPS, Plant, params_from_design
+from hil.lockstep import STATES, HilError, RunOutcome, _send, guarded, handshake, rig
 from hil.recorder import Recorder
 from hil.scenario import Scenario
-from hil.sensors import Channel, Sensors
 from hil.wire_codec import Wire
 
 # Busy-wait the last stretch before a deadline: sleep() overshoots by ~0.1 ms.
@@ -55,12 +53,7 @@ def run_realtime(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
                  allow_hash_mismatch: bool = False,
                  progress: Callable[[int, int], None] | None = None) -> tuple[RunOutcome, dict[str, Any]]:
     """Run ``scenario`` in real time; returns the outcome and the timing figures."""
-    ts = 1.0 / float(doc["sampled"]["rate_hz"])
-    plant = Plant(scenario.params(params_from_design(doc)), scenario.initial_state(), HIL_SUBSTEPS)
-    sensors = Sensors(doc, scenario.sensors)
-    tau_lsb = wire.scale("TORQUE", "TAU1")
-    n_steps = scenario.periods(ts)
-    setpoint_raw = Channel.of(doc, "SETPOINT", "V_REF", "v_ref").to_raw  # built once: it reads the wire schema
+    ts, plant, sensors, tau_lsb, n_steps, setpoint_raw = rig(doc, scenario, wire)
     out = RunOutcome()
     v_raw = setpoint_raw(scenario.setpoint(0.0))
     out.status = handshake(link, wire, doc, v_raw, allow_hash_mismatch, recorder)

@@ -57,7 +57,6 @@ import bisect
 import difflib
 import importlib.resources
 import math
-import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -65,6 +64,7 @@ from typing import Any
 import numpy as np
 
 from designer.errors import UserError
+from designer.tomlfile import parse_validated
 from designer.model import RobotParams
 from hil.metrics import COMPARISONS, METRICS, Check, MetricOptions
 from hil.sensors import EncoderSettings, ImuSettings, SensorSettings
@@ -156,14 +156,7 @@ def load(name_or_path: str | Path) -> Scenario:
 
 def parse(text: str, source: str) -> Scenario:
     """Parse and validate scenario TOML text; ``source`` names it in messages."""
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{source}: not valid TOML: {' '.join(str(exc).split())}") from None
-    try:
-        return validate(raw, source)
-    except ScenarioError as exc:
-        raise ScenarioError(f"{source}: {exc}") from None
+    return parse_validated(text, source, validate, ScenarioError)
 
 
 def validate(raw: dict[str, Any], source: str = "") -> Scenario:

@@ -104,7 +104,6 @@ def test_every_extreme_combination_matches_and_saturates_every_output(paper_desi
 def test_long_trajectories_match_step_by_step(paper_design, sil_lib):
     """State carried across 20 x 2,000 steps of random-walk inputs, from a fresh (unprimed) controller."""
     fx = paper_design.fixed
-    f = fx.formats
     rng = np.random.default_rng(7)
     for run in range(20):
         sil = SilController(sil_lib)

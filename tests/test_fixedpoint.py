@@ -6,7 +6,7 @@ from fractions import Fraction
 import math
 
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, strategies as st
 
 from designer import bittrue, config, fixedpoint
 from designer.design import make_design

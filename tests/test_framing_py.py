@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import binascii
 import random
-import shutil
-import subprocess
 from pathlib import Path
 
 import pytest

@@ -209,7 +209,7 @@ def test_pil_torques_equal_sil_bit_for_bit(paper_design, art, name, tmp_path):
     from dataclasses import replace
     art_m3 = replace(art, elf=build_firmware(paper_design.doc, art.generated.parent, target="cortex-m3").elf)
     sc = scenarios.load(name)
-    sil = run(paper_design.doc, sc, art_m3, TransportOptions("sil"), tmp_path / "sil", plot=False)
+    run(paper_design.doc, sc, art_m3, TransportOptions("sil"), tmp_path / "sil", plot=False)
     pil = run(paper_design.doc, sc, art_m3, TransportOptions("pil"), tmp_path / "pil", plot=False)
     assert pil.outcome.error is None
     assert torques(tmp_path / "pil") == torques(tmp_path / "sil") and len(torques(tmp_path / "sil")) == 2000

@@ -21,7 +21,7 @@ import cantools
 import pytest
 
 import ctools
-from hostfw import LockstepSteps, limits as _limits, random_inputs as _random_inputs, read_line as _read_line
+from hostfw import LockstepSteps, random_inputs as _random_inputs, read_line as _read_line
 from designer import bittrue, config
 from designer.commands.generate import generate
 from designer.design import make_design

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 import designer.model
-from designer import controller
 from designer.model import RobotParams
 from hil import float_model, metrics, scenario
 from hil.plant import Plant, params_from_design
