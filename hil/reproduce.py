@@ -90,7 +90,9 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", plot: bool = True
     out.mkdir(parents=True, exist_ok=True)
     design = make_design(config.load(preset="paper"))
     write_atomic(out / "build" / "design.json", canonical_json(design.doc))
-    progress(f"design {design.hash[:16]}: K computed, sampled loop stable at 1000 Hz")
+    smp = design.doc["sampled"]
+    progress(f"design {design.hash[:16]}: K computed; loops sampled at {smp['rate_hz']:g} Hz have spectral radius "
+             f"{smp['stabilizer']['spectral_radius']:.4f} (stabilizer) and {smp['velocity']['spectral_radius']:.4f} (velocity)")
     generate(design.doc, out / "build" / "generated")
     art = build_firmware(design.doc, out / "build", cc)
     progress(f"firmware built with {cc}: {art.host_program}")
