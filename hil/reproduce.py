@@ -206,10 +206,14 @@ def _instructions_row(instructions: dict[str, Any], columns: list[str]) -> Row:
 
 
 def _initial_range_row(rows: list[Row], columns: list[str]) -> Row:
+    """Abstract: initial values between -25 and +25 deg are stabilized; measured: the largest initial angle of
+    paper-1..3, and whether every scenario's angles were stabilized."""
+    largest = max(max(abs(sc.initial.phi_deg), abs(sc.initial.psi_deg))
+                  for sc in (scenarios.load(n) for n in PAPER_SCENARIOS))
     row = Row("initial angles within +-25 deg are stabilized (Abstract)", "|phi0|, |psi0| up to 25 deg")
     for col in columns:
         ok = all(r.passed.get(col) for r in rows if "stabilized" in r.claim and r.claim.startswith("paper-"))
-        row.measured[col] = "all of paper-1..3" if ok else "not all"
+        row.measured[col] = f"from up to {largest:g} deg" if ok else "not all"
         row.passed[col] = ok
     return row
 
