@@ -215,3 +215,10 @@ def test_pil_torques_equal_sil_bit_for_bit(paper_design, art, name, tmp_path):
     assert torques(tmp_path / "pil") == torques(tmp_path / "sil") and len(torques(tmp_path / "sil")) == 2000
     ins = pil.timing["instructions_per_step"]
     assert ins["steps"] == 2000 and 300 < ins["min"] <= ins["median"] <= ins["max"] < 2000
+
+
+def test_realtime_over_can_runs_on_the_firmware_clock(paper_design, art, short_scenario, tmp_path):
+    r = run(paper_design.doc, short_scenario, art, TransportOptions("can", mode="realtime"), tmp_path)
+    assert r.outcome.error is None and r.outcome.steps_done == 300
+    t = r.timing
+    assert t["torque_messages"] > 100 and t["command_latency"]["median_ms"] is not None
