@@ -153,9 +153,42 @@ class LockstepSteps:
             got.append(self.recv(deadline))  # type: ignore[attr-defined]
         return got
 
+    def start_run(self, v_ref: int) -> dict[str, int]:
+        """SETPOINT; the STATUS that answers it."""
+        self.send("SETPOINT", V_REF=v_ref, MODE=0)  # type: ignore[attr-defined]
+        name, status = self.recv(time.monotonic() + self.reply_timeout_s)  # type: ignore[attr-defined]
+        assert name == "STATUS", name
+        return status
+
     def step(self, k: int, x: list[int] | None, omega: list[int]) -> list[tuple[str, dict[str, int]]]:
         """One lockstep step: IMU (unless x is None), WHEELS with STEP = k; its answer."""
         if x is not None:
             self.send("IMU", PHI=x[0], PHIDOT=x[1], PSI=x[2], PSIDOT=x[3])  # type: ignore[attr-defined]
         self.send("WHEELS", OMEGA1=omega[0], OMEGA2=omega[1], OMEGA3=omega[2], STEP=k)  # type: ignore[attr-defined]
         return self.until_torque()
+
+
+def by_name(answer: list[tuple[str, dict[str, int]]]) -> dict[str, dict[str, int]]:
+    """A step's answer as ``message name -> raw signals``."""
+    return {name: sig for name, sig in answer}
+
+
+def torques(answer: list[tuple[str, dict[str, int]]]) -> list[int]:
+    """The raw torques of the TORQUE that ends a step's answer."""
+    t = answer[-1][1]
+    return [t["TAU1"], t["TAU2"], t["TAU3"]]
+
+
+def check_link_silence_goes_safe_and_back(h: LockstepSteps, link_timeout_s: float) -> None:
+    """After a step, silence: STATUS SAFE/LINK_TIMEOUT after the link timeout; the next step is RUN again."""
+    h.start_run(3000)
+    x, omega = [500, 0, 500, 0], [100, 100, 100]
+    h.step(0, x, omega)
+    start = time.monotonic()
+    name, status = h.recv(start + link_timeout_s + h.reply_timeout_s)  # type: ignore[attr-defined]
+    waited = time.monotonic() - start
+    assert name == "STATUS" and (status["STATE"], status["REASON"]) == (2, 3)  # SAFE, LINK_TIMEOUT
+    assert link_timeout_s * 0.9 <= waited <= link_timeout_s + 1.0, waited
+    answer = h.step(1, x, omega)
+    assert by_name(answer)["STATUS"]["STATE"] == 1
+    assert any(torques(answer))

@@ -166,12 +166,6 @@ class Harness(hostfw.LockstepSteps):
 
     reply_timeout_s = REPLY_TIMEOUT_S
 
-    def start_run(self, v_ref: int) -> dict[str, int]:
-        self.send("SETPOINT", V_REF=v_ref, MODE=0)
-        name, status = self.recv(time.monotonic() + REPLY_TIMEOUT_S)
-        assert name == "STATUS", name
-        return status
-
     def expect_silence(self, seconds: float) -> None:
         end = time.monotonic() + seconds
         while (left := end - time.monotonic()) > 0:
@@ -179,13 +173,7 @@ class Harness(hostfw.LockstepSteps):
             assert got is None, f"unexpected message {got}"
 
 
-def _by_name(answer):
-    return {name: sig for name, sig in answer}
-
-
-def _torques(answer) -> list[int]:
-    t = answer[-1][1]
-    return [t["TAU1"], t["TAU2"], t["TAU3"]]
+_by_name, _torques = hostfw.by_name, hostfw.torques
 
 
 def run_lockstep(h: Harness, design, steps: int, seed: int) -> None:
@@ -359,18 +347,7 @@ def test_malformed_text_from_another_client_on_the_channel_does_not_break_it(fw,
 
 
 def test_link_silence_goes_safe_and_traffic_brings_it_back(fw):
-    h = fw.h
-    h.start_run(3000)
-    x, omega = [500, 0, 500, 0], [100, 100, 100]
-    h.step(0, x, omega)
-    start = time.monotonic()
-    name, status = h.recv(start + LINK_TIMEOUT_S + REPLY_TIMEOUT_S)
-    waited = time.monotonic() - start
-    assert name == "STATUS" and (status["STATE"], status["REASON"]) == (2, 3)  # SAFE, LINK_TIMEOUT
-    assert LINK_TIMEOUT_S * 0.9 <= waited <= LINK_TIMEOUT_S + 1.0, waited
-    answer = h.step(1, x, omega)
-    assert _by_name(answer)["STATUS"]["STATE"] == 1
-    assert any(_torques(answer))
+    hostfw.check_link_silence_goes_safe_and_back(fw.h, LINK_TIMEOUT_S)
 
 
 def test_hub_stop_ends_the_program_with_status_1_and_one_line(fw, design):

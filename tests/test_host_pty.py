@@ -21,7 +21,8 @@ import cantools
 import pytest
 
 import ctools
-from hostfw import LockstepSteps, random_inputs as _random_inputs, read_line as _read_line
+from hostfw import (LockstepSteps, by_name as _by_name, check_link_silence_goes_safe_and_back,
+                    random_inputs as _random_inputs, read_line as _read_line, torques as _torques)
 from designer import bittrue, config
 from designer.commands.generate import generate
 from designer.design import make_design
@@ -172,37 +173,20 @@ def fw(built):
         f.close()
 
 
-def _by_name(answer):
-    return {name: sig for name, sig in answer}
-
-
-def _start_run(fw, v_ref: int):
-    fw.h.send("SETPOINT", V_REF=v_ref, MODE=0)
-    deadline = time.monotonic() + REPLY_TIMEOUT_S
-    name, status = fw.h.recv(deadline)
-    assert name == "STATUS", name
-    return status
-
-
-def _torques(answer) -> list[int]:
-    t = answer[-1][1]
-    return [t["TAU1"], t["TAU2"], t["TAU3"]]
-
-
 # ---- tests -----------------------------------------------------------------
 
 def test_setpoint_is_answered_with_status_carrying_the_design_hash(fw, design):
-    status = _start_run(fw, 0)
+    status = fw.h.start_run(0)
     assert status["DESIGN_HASH"] == int(design.hash[:8], 16)
     assert status["STATE"] == 0 and status["REASON"] == 0  # INIT, NONE
-    again = _start_run(fw, 0)
+    again = fw.h.start_run(0)
     assert again["HEARTBEAT"] == (status["HEARTBEAT"] + 1) % 256
 
 
 def test_200_lockstep_steps_give_the_torques_of_the_bittrue_model(fw, design):
     rng = random.Random(20240611)
     v_ref = 1000  # 0.06 m/s: near the drawn wheel speeds, so the integrators do not run away
-    _start_run(fw, v_ref)
+    fw.h.start_run(v_ref)
     state = bittrue.ControllerState()
     saturated = 0
     for k in range(200):
@@ -226,7 +210,7 @@ def test_200_lockstep_steps_give_the_torques_of_the_bittrue_model(fw, design):
 def test_garbage_and_damaged_frames_are_dropped_counted_and_survived(fw, design):
     h = fw.h
     v_ref = 4000
-    _start_run(fw, v_ref)
+    fw.h.start_run(v_ref)
     state = bittrue.ControllerState()
     x, omega = [1000, 200, -1500, -100], [800, 900, 1000]
     for k in range(3):
@@ -274,7 +258,7 @@ def test_garbage_and_damaged_frames_are_dropped_counted_and_survived(fw, design)
 def test_watchdog_goes_safe_without_imu_and_back_to_run(fw, design):
     h = fw.h
     v_ref = 6000
-    _start_run(fw, v_ref)
+    fw.h.start_run(v_ref)
     state = bittrue.ControllerState()
     x, omega = [2000, 300, -1000, 50], [1000, 1100, 1200]
     k = 0
@@ -303,34 +287,23 @@ def test_watchdog_goes_safe_without_imu_and_back_to_run(fw, design):
 
 
 def test_link_silence_goes_safe_and_traffic_brings_it_back(fw, design):
-    h = fw.h
-    _start_run(fw, 3000)
-    x, omega = [500, 0, 500, 0], [100, 100, 100]
-    h.step(0, x, omega)
-    start = time.monotonic()
-    name, status = h.recv(start + LINK_TIMEOUT_S + REPLY_TIMEOUT_S)
-    waited = time.monotonic() - start
-    assert name == "STATUS" and (status["STATE"], status["REASON"]) == (2, 3)  # SAFE, LINK_TIMEOUT
-    assert LINK_TIMEOUT_S * 0.9 <= waited <= LINK_TIMEOUT_S + 1.0, waited
-    answer = h.step(1, x, omega)
-    assert _by_name(answer)["STATUS"]["STATE"] == 1
-    assert any(_torques(answer))
+    check_link_silence_goes_safe_and_back(fw.h, LINK_TIMEOUT_S)
 
 
 def test_a_reopened_pty_keeps_working(fw):
-    _start_run(fw, 0)
+    fw.h.start_run(0)
     fw.port.close()
     fw.port = serial.Serial(fw.path, baudrate=115200, timeout=0.02)
     fw.port.reset_input_buffer()
     fw.h.port = fw.port
-    status = _start_run(fw, 0)
+    status = fw.h.start_run(0)
     assert status["STATE"] == 0
     assert fw.proc.poll() is None
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_a_stop_signal_exits_cleanly_with_status_0(fw, sig):
-    _start_run(fw, 0)
+    fw.h.start_run(0)
     assert fw.stop(sig) == 0
     assert fw.proc.stderr.read() == b""
 
@@ -340,7 +313,7 @@ def test_realtime_mode_ticks_on_its_own_clock(built):
     fw = Firmware(program, db, "--mode", "realtime")
     try:
         h = fw.h
-        _start_run(fw, 3000)
+        fw.h.start_run(3000)
         steps, states = [], set()
         end = time.monotonic() + 0.5
         k = 0
