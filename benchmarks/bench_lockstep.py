@@ -25,8 +25,8 @@ from pathlib import Path
 from designer import config
 from designer.design import make_design
 from designer.firmware_build import build_firmware
-from hil import scenario
-from hil.session import TransportOptions, run
+from hil.robot import scenario
+from hil.runners.session import TransportOptions, run
 
 
 def main() -> None:

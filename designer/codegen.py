@@ -16,7 +16,9 @@ from typing import Any
 import jinja2
 
 from designer import wire
-from designer.design import short_hash
+from designer.design_file import short_hash
+from designer.errors import UserError
+from designer.fileio import write_atomic
 
 # What `pipebot generate` writes, and from which template.
 OUTPUTS = {
@@ -136,3 +138,30 @@ def render(doc: dict[str, Any]) -> dict[str, str]:
     env = environment()
     ctx = context(doc)
     return {name: env.get_template(tpl).render(**ctx) for name, tpl in OUTPUTS.items()}
+
+
+def generate(doc: dict[str, Any], out_dir: str | Path) -> dict[Path, int]:
+    """Write every generated file into ``out_dir``.
+
+    Parameters
+    ----------
+    doc : dict
+        A design.json document (checked by :func:`designer.design_file.load_design`).
+    out_dir : path
+        Created if missing; each file is replaced atomically.
+
+    Returns
+    -------
+    dict
+        Each path written and its size in bytes.
+    """
+    out = Path(out_dir)
+    written = {}
+    for name, text in render(doc).items():
+        path = out / name
+        try:
+            write_atomic(path, text)
+        except OSError as exc:
+            raise UserError(f"{path}: cannot write ({exc.strerror or exc.__class__.__name__})") from None
+        written[path] = len(text.encode())
+    return written

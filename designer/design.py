@@ -6,8 +6,6 @@ dictionary and nothing else.
 """
 from __future__ import annotations
 
-import hashlib
-import json
 from dataclasses import dataclass
 from typing import Any
 
@@ -15,6 +13,7 @@ import numpy as np
 
 from designer import __version__
 from designer.config import Config
+from designer.design_file import SCHEMA_VERSION, design_hash
 from designer.fixedpoint import FixedPointDesign, choose, quantization_report
 from designer.linearize import closed_form_ab, numerical_ab
 from designer.errors import DesignError
@@ -23,7 +22,6 @@ from designer.model import RobotParams
 from designer.pid import PidCoefficients, discretize, velocity_loop_matrix
 from designer.sampled import lowest_stable_rate, lqr_loop, spectral_radius
 
-SCHEMA_VERSION = 1
 # Floats in design.json carry 10 significant digits and anything below
 # 1e-10 in magnitude is zero (every quantity here is a gain, pole or
 # coefficient of order 1e-4 or more): enough for every result, and robust to
@@ -73,17 +71,6 @@ def _poles(values: np.ndarray) -> list[list[float]]:
     """Poles as sorted ``[re, im]`` pairs (JSON has no complex numbers)."""
     vals = sorted(np.asarray(values, dtype=complex), key=lambda z: (round(z.real, 9), round(z.imag, 9)))
     return [[z.real, z.imag] for z in vals]
-
-
-def canonical_json(doc: dict[str, Any]) -> str:
-    """Sorted keys, two-space indent: the byte form of design.json."""
-    return json.dumps(doc, sort_keys=True, indent=2) + "\n"
-
-
-def design_hash(doc: dict[str, Any]) -> str:
-    """SHA-256 of the canonical JSON of everything but the hash itself."""
-    body = {k: v for k, v in doc.items() if k != "design_hash"}
-    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
 def make_design(cfg: Config, discrete: bool = False) -> Design:
@@ -167,8 +154,3 @@ def make_design(cfg: Config, discrete: bool = False) -> Design:
     })
     doc["design_hash"] = design_hash(doc)
     return Design(doc, params, lqr, pid, fixed)
-
-
-def short_hash(full_hash: str) -> int:
-    """The 32-bit design hash the firmware reports: the first 8 hex digits."""
-    return int(full_hash[:8], 16)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from designer.commands.generate import generate
+from designer.codegen import generate
 from designer.errors import UserError
 
 MAKE_TIMEOUT_S = 300.0

@@ -257,8 +257,19 @@ def quantization_report(d: FixedPointDesign, K: np.ndarray, c: PidCoefficients,
     # LQR terms used the raw max; the most negative raw is one LSB larger.
     for i in range(3):
         bound[i] += sum(gains[f"K[{i}][{j}]"]["abs_error"] * f[n].lsb for j, n in enumerate(STATE_INPUTS))
+    # An error is the difference of two numbers of order 1-10 and carries
+    # about six good digits; printing ten made design.json (and its hash)
+    # differ between LAPACK builds in the last digit. Four digits for the
+    # errors and six for the bounds are all that is real.
+    for g in gains.values():
+        g["abs_error"] = _significant(g["abs_error"], 4)
     return {
         "coefficients": gains,
-        "torque_error_bound_Nm": [float(b) for b in bound],
+        "torque_error_bound_Nm": [_significant(float(b), 6) for b in bound],
         "output_rounding_Nm": out_err,
     }
+
+
+def _significant(x: float, digits: int) -> float:
+    """``x`` rounded to ``digits`` significant digits."""
+    return float(f"{x:.{digits - 1}e}")

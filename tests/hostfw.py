@@ -62,7 +62,7 @@ def build_host(doc: dict[str, Any], root: Path, variant: str = "plain", cc: str 
     AssertionError
         The build failed or warned.
     """
-    from designer.commands.generate import generate
+    from designer.codegen import generate
     from designer.errors import UserError
     from designer.firmware_build import build_firmware
 

@@ -17,7 +17,7 @@ import pytest
 
 import ctools
 from designer import config
-from designer.commands.generate import generate
+from designer.codegen import generate
 from designer.design import make_design
 
 CORE = ctools.REPO / "firmware" / "core"

@@ -15,7 +15,7 @@ import pytest
 from designer import bittrue, config
 from designer.design import make_design
 from designer.firmware_build import build_firmware
-from hil.sil import Coeffs, SilController, load_library
+from hil.links.sil_library import Coeffs, SilController, load_library
 
 STATES = ("phi", "phidot", "psi", "psidot")
 RANDOM_STATES = 100_000

@@ -7,8 +7,10 @@ import subprocess
 import pytest
 
 import ctools
-from designer import cli, config
-from designer.design import canonical_json, make_design
+from designer import config
+from pipebot import cli
+from designer.design import make_design
+from designer.design_file import canonical_json
 from designer.firmware_build import build_firmware, firmware_dir
 
 

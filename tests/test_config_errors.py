@@ -9,7 +9,8 @@ import tomllib
 
 import pytest
 
-from designer import cli, config
+from designer import config
+from pipebot import cli
 
 PAPER = config.preset_text("paper")
 
@@ -69,7 +70,7 @@ def test_console_script_error_has_no_traceback(tmp_path):
     """The real entry point, in its own process, prints one line for a user error."""
     bad = tmp_path / "bad.toml"
     bad.write_text(edited("robot", "mass_kg", "-1.0"))
-    result = subprocess.run([sys.executable, "-m", "designer.cli", "design", "--config", str(bad)],
+    result = subprocess.run([sys.executable, "-m", "pipebot.cli", "design", "--config", str(bad)],
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
     assert result.stderr.strip().splitlines() == [

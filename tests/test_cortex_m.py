@@ -175,8 +175,8 @@ def test_the_app_reaches_the_step_only_through_the_instruction_counter(images, t
 
 
 def test_the_pil_frame_ids_are_not_in_the_dbc(images):
-    from hil import pil
-    from hil.wire_codec import Wire
+    from hil.links import pil
+    from hil.links.wire_codec import Wire
 
     wire = Wire(images["cortex-m3"].generated / "pipebot.dbc")
     used = {m.can_id & 0xFF for m in wire.by_name.values()}

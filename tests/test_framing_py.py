@@ -1,4 +1,4 @@
-"""Tests of hil/framing.py, and the cross-check against the C framer.
+"""Tests of hil/links/framing.py, and the cross-check against the C framer.
 
 The Python tests check the wire format against independent facts (the CRC
 catalogue value, a worked example, COBS properties); the cross-check runs
@@ -17,8 +17,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import ctools
-from hil import framing
-from hil.framing import Frame, FrameParser, encode_frame, seq_gap
+from hil.links import framing
+from hil.links.framing import Frame, FrameParser, encode_frame, seq_gap
 
 u8 = st.integers(0, 255)
 data_field = st.binary(min_size=0, max_size=framing.MAX_DATA)

@@ -9,9 +9,10 @@ import cantools
 import pytest
 
 import ctools
-from designer import cli
+from pipebot import cli
 from designer.codegen import OUTPUTS, render
-from designer.commands.generate import generate, load_design
+from designer.codegen import generate
+from designer.design_file import load_design
 from designer.errors import UserError
 
 GOLDEN = Path(__file__).parent / "golden" / "paper"

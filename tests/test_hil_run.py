@@ -13,14 +13,15 @@ from designer import config
 from designer.design import make_design
 from designer.errors import UserError
 from designer.firmware_build import build_firmware
-from hil import link_budget, scenario as scenarios
-from hil.firmware_proc import FirmwareError, FirmwareProcess
-from hil.links import SerialLink
-from hil.lockstep import ANSWER_TIMEOUT_S, HashMismatch, HilError, run_lockstep
-from hil.recorder import COLUMNS, Recorder
-from hil.session import TransportOptions, run
-from hil.sil import SilApp, load_library
-from hil.wire_codec import Wire
+from hil.links import link_budget
+from hil.robot import scenario as scenarios
+from hil.links.firmware_proc import FirmwareError, FirmwareProcess
+from hil.links.serial_link import SerialLink
+from hil.runners.lockstep import ANSWER_TIMEOUT_S, HashMismatch, HilError, run_lockstep
+from hil.results.recorder import COLUMNS, Recorder
+from hil.runners.session import TransportOptions, run
+from hil.links.sil_library import SilApp, load_library
+from hil.links.wire_codec import Wire
 
 import serial
 
@@ -74,7 +75,7 @@ def test_run_folder_has_every_result(runs, paper_design):
     assert sum(1 for m in frames if m.arbitration_id == 0x120) == 300
     asc = list(can.LogReader(str(f / "can.asc")))
     assert len(asc) == len(frames)
-    from hil.links import read_frame_log
+    from hil.links.serial_link import read_frame_log
     log = read_frame_log(f / "serial_frames.log")
     assert sum(1 for _, d, _ in log if d == "rx") >= 300
 
@@ -174,7 +175,7 @@ def test_python_can_logger_records_a_run_over_the_hub(paper_design, art, short_s
     import signal
     import subprocess
     import sys
-    from hil.can_hub import CanHub
+    from hil.links.can_hub import CanHub
     hub = CanHub("127.0.0.1", 0)
     hub.start()
     log = tmp_path / "logger.log"
@@ -202,7 +203,7 @@ def test_python_can_logger_records_a_run_over_the_hub(paper_design, art, short_s
 @pytest.mark.parametrize("name", ["paper-1", "paper-2", "paper-3"])
 def test_pil_torques_equal_sil_bit_for_bit(paper_design, art, name, tmp_path):
     """The emulated Cortex-M3 (QEMU) answers every step of the paper's scenarios exactly as the SIL library."""
-    from hil.reproduce import pil_missing
+    from hil.runners.reproduce import pil_missing
     missing = pil_missing()
     if missing:
         pytest.skip(missing)

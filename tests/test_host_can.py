@@ -4,9 +4,9 @@ The program (firmware/ports/posix) is built from the paper design into a
 temporary folder (``designer.firmware_build.build_firmware``, as ``pipebot
 build`` does; and once more with ASan/UBSan: every test runs on both) and
 started with ``--can-socketcand 127.0.0.1:PORT`` as the second client of a
-:class:`hil.can_hub.CanHub`. The harness is python-can's own ``socketcand``
+:class:`hil.links.can_hub.CanHub`. The harness is python-can's own ``socketcand``
 interface on the same channel, with the DBC's messages
-(:class:`hil.wire_codec.Wire`); torques are compared with the designer's
+(:class:`hil.links.wire_codec.Wire`); torques are compared with the designer's
 bit-true model. A socketcand server played by hand in the test checks what
 the hub never lets through (malformed elements, splits at any byte, the
 exact ``< send >`` text) and the handshake failures.
@@ -39,8 +39,8 @@ import ctools
 import hostfw
 from designer import bittrue, config
 from designer.design import make_design
-from hil.can_hub import CanHub
-from hil.wire_codec import Wire
+from hil.links.can_hub import CanHub
+from hil.links.wire_codec import Wire
 
 HOST = "127.0.0.1"
 CHANNEL = "vcan0"

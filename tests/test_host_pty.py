@@ -2,7 +2,7 @@
 
 The program is built with the firmware Makefile from a design generated into
 a temporary folder, started, and driven as the HIL harness drives it: frames
-(hil/framing.py) carrying the DBC's messages (cantools on the generated
+(hil/links/framing.py) carrying the DBC's messages (cantools on the generated
 pipebot.dbc), pyserial on the announced pty. Every wait has a deadline.
 """
 from __future__ import annotations
@@ -24,9 +24,9 @@ import ctools
 from hostfw import (LockstepSteps, by_name as _by_name, check_link_silence_goes_safe_and_back,
                     random_inputs as _random_inputs, read_line as _read_line, torques as _torques)
 from designer import bittrue, config
-from designer.commands.generate import generate
+from designer.codegen import generate
 from designer.design import make_design
-from hil import framing
+from hil.links import framing
 
 serial = pytest.importorskip("serial", reason="pyserial is needed to talk to the pty")
 

@@ -1,4 +1,4 @@
-"""Processor in the loop: the Cortex-M images running in QEMU (hil/pil.py).
+"""Processor in the loop: the Cortex-M images running in QEMU (hil/links/pil.py).
 
 The M3 image boots on mps2-an385, answers SETPOINT with STATUS carrying the
 design hash, and runs 300 lockstep steps whose torques are those of the
@@ -6,7 +6,7 @@ bit-true model (designer.bittrue), every step with its instruction count
 (PIL_CYCLES); the M4 image does the same once, shorter, on mps2-an386. The
 instruction counts are checked against an instruction trace of QEMU; the
 realtime mode, the fault report and the start-up errors are checked too.
-Frames are hil/framing.py's and messages hil/wire_codec.Wire's, through
+Frames are hil/links/framing.py's and messages hil/wire_codec.Wire's, through
 hil.links.SerialLink, as the harness runs them.
 
 Skipped, saying why, without qemu-system-arm or arm-none-eabi-gcc (except
@@ -33,10 +33,10 @@ import hostfw
 from designer import bittrue, config
 from designer.design import make_design
 from designer.errors import UserError
-from hil import pil
-from hil.framing import Frame, encode_frame
-from hil.links import SerialLink
-from hil.wire_codec import Wire
+from hil.links import pil
+from hil.links.framing import Frame, encode_frame
+from hil.links.serial_link import SerialLink
+from hil.links.wire_codec import Wire
 
 pytest.importorskip("serial", reason="pyserial is needed for the socket:// port")
 
@@ -302,7 +302,7 @@ def test_garbage_and_damaged_frames_are_dropped_counted_and_survived(built, desi
         for cut in (2, 5):  # truncated frames, ended early by a delimiter
             lost += 1
             junk += frame(imu.can_id & 0xFF, good)[:cut] + b"\x00"
-        from hil.framing import FrameParser
+        from hil.links.framing import FrameParser
 
         twin = FrameParser()
         assert twin.feed(bytes(junk)) == []
@@ -454,7 +454,7 @@ def test_ticks_decode_to_instructions_at_3_2_ticks_each():
 
 
 def _torque_wire(tmp_path) -> Wire:
-    from designer.commands.generate import generate
+    from designer.codegen import generate
 
     generate(make_design(config.load(preset="paper")).doc, tmp_path / "gen")
     return Wire(tmp_path / "gen" / "pipebot.dbc")
@@ -497,7 +497,7 @@ def test_cycles_pair_with_the_torque_that_follows_in_a_tap_and_a_frame_log(tmp_p
 
 
 def test_a_fault_frame_in_the_tap_raises_a_link_error():
-    from hil.links import LinkError
+    from hil.links.link import LinkError
 
     class FakePort:
         def read(self, n=1):

@@ -9,9 +9,11 @@ import pytest
 
 import designer.model
 from designer.model import RobotParams
-from hil import float_model, metrics, scenario
-from hil.plant import Plant, params_from_design
-from hil.recorder import COLUMNS
+from hil.runners import float_model
+from hil.results import metrics
+from hil.robot import scenario
+from hil.robot.plant import Plant, params_from_design
+from hil.results.recorder import COLUMNS
 
 TILTED = [0.0, 0.3, 0.3, 1.0, -0.2, -2.0]
 UNEQUAL = [0.02, -0.01, 0.03]
@@ -183,7 +185,7 @@ def test_paper_3_torque_of_wheel_3_converges_later_than_claimed(paper_runs):
 
 def test_hil_substeps_follow_a_fine_solution(paper_design):
     """HIL_SUBSTEPS follow the 40-sub-step closed loop (paper-3) to 1/10^4 of each state LSB, 1/5000 of the torque LSB."""
-    from hil.plant import HIL_SUBSTEPS
+    from hil.robot.plant import HIL_SUBSTEPS
     sc = scenario.load("paper-3")
     coarse = float_model.run(sc, paper_design, HIL_SUBSTEPS)
     fine = float_model.run(sc, paper_design, 40)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from designer.cli import build_parser
+from pipebot.cli import build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 

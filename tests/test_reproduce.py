@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from designer import cli
+from pipebot import cli
 
 
 @pytest.fixture(scope="module")

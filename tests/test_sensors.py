@@ -9,7 +9,7 @@ from hypothesis import given, settings, strategies as st
 
 from designer.qformat import QFormat
 from designer.wire import by_name
-from hil.sensors import (IMU_FORMATS, IMU_SIGNALS, EncoderSettings, Encoders, Imu, ImuSettings,
+from hil.robot.sensors import (IMU_FORMATS, IMU_SIGNALS, EncoderSettings, Encoders, Imu, ImuSettings,
                          SensorSettings, Sensors, setpoint_raw)
 
 T = 0.001
@@ -30,7 +30,7 @@ def signal(doc, message: str, name: str):
 
 
 class FakePlant:
-    """What Sensors.sample reads from hil.plant.Plant."""
+    """What Sensors.sample reads from hil.robot.plant.Plant."""
 
     def __init__(self, state, radius=0.05):
         self.state = np.asarray(state, dtype=float)

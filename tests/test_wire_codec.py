@@ -5,8 +5,8 @@ import random
 
 import pytest
 
-from designer.commands.generate import generate
-from hil.wire_codec import Wire
+from designer.codegen import generate
+from hil.links.wire_codec import Wire
 
 
 @pytest.fixture(scope="module")

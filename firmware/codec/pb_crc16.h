@@ -5,7 +5,7 @@
  *   width 16, poly 0x1021, init 0xFFFF, refin false, refout false,
  *   xorout 0x0000, check 0x29B1 (CRC of ASCII "123456789").
  * This is what Python's binascii.crc_hqx(data, 0xFFFF) computes, which is
- * how the harness side (hil/framing.py) checks the same frames.
+ * how the harness side (hil/links/framing.py) checks the same frames.
  *
  * Portable C11, integer-only, no state outside the caller's variables.
  */

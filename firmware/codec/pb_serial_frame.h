@@ -1,7 +1,7 @@
 /*
  * pb_serial_frame.h - framing of pipebot messages on the serial link.
  *
- * Wire format (fixed; hil/framing.py is the Python twin and must agree):
+ * Wire format (fixed; hil/links/framing.py is the Python twin and must agree):
  *
  *   payload = msg_id  seq  data[0 .. len-1]  crc_lo  crc_hi
  *     msg_id  u8   the message id (the same message set as on CAN)

@@ -1,9 +1,9 @@
 /*
  * pb_link_socketcand.h - CAN over TCP: a socketcand client in rawmode.
  *
- * The server is pipebot's user-space hub (hil/can_hub.py, `pipebot
+ * The server is pipebot's user-space hub (hil/links/can_hub.py, `pipebot
  * can-hub`) or a real socketcand daemon serving a vcan/can interface; the
- * wire text is the one pinned in hil/can_hub.py's docstring.
+ * wire text is the one pinned in hil/links/can_hub.py's docstring.
  *
  * Open: TCP connect to HOST:PORT (getaddrinfo, every address tried within
  * one PB_SOCKETCAND_CONNECT_MS deadline), TCP_NODELAY, then the handshake

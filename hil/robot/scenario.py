@@ -1,0 +1,328 @@
+"""HIL scenarios: what the simulated robot does, and what it must achieve.
+
+A scenario is a TOML file (the built-in ones are ``hil/robot/scenarios/*.toml``;
+``pipebot`` finds them by name)::
+
+    name = "paper-3"                  # required
+    description = "..."               # optional
+    duration_s = 2.0                  # required, > 0
+    flow_velocity_mps = 0.0           # optional: overrides the design's V_f
+
+    [setpoint]                        # required
+    profile = [[0.0, 0.5]]            # [t_s, v_mps] steps, held; first t_s = 0,
+                                      # times increasing and below duration_s
+    [initial]                         # optional, all 0 by default
+    phi_deg = -23.0                   # also psi_deg, phidot_radps, psidot_radps, v_mps
+
+    [sensors]                         # optional: ideal sensors by default
+    seed = 0
+    [sensors.imu]                     # hil.robot.sensors.ImuSettings
+    noise_std = [0.0, 0.0, 0.0, 0.0]  # [phi rad, phidot rad/s, psi rad, psidot rad/s]
+    bias = [0.0, 0.0, 0.0, 0.0]
+    latency_periods = 0
+    [sensors.encoders]                # hil.robot.sensors.EncoderSettings
+    counts_per_rev = 0                # 0: ideal, the speed of eq. (16)
+    noise_std_radps = 0.0
+    bias_radps = 0.0
+    latency_periods = 0
+
+    [metrics]                         # optional: hil.results.metrics.MetricOptions
+    v_band_pct = 2.0                  # velocity band, % of the step
+    angle_tol_deg = 0.5               # angle settling tolerance
+    after_s = 1.0                     # start of *_max_after_deg
+    torque_band_Nm = 0.03             # torque convergence band (30 N*mm)
+    final_fraction = 0.2              # "final part" of the run for means
+
+    [[checks]]                        # any number
+    name = "velocity reaches V_d"
+    metric = "v_settle_s"             # a key of hil.results.metrics.METRICS
+    compare = "<"                     # <, <=, >, >=, or between ([low, high])
+    threshold = 0.5
+    claim = "Section 5: ... in less than 0.5 seconds"
+
+The metrics are defined precisely in :mod:`hil.results.metrics`. The built-in
+``paper-1`` to ``paper-3`` are Table 4's iterations with Section 5's claims
+as checks: the velocity within 2 % of V_d for good in under 0.5 s
+(``v_settle_s``), ``|phi|`` and ``|psi|`` below 0.5 deg for good within 1 s
+(``*_settle_s``) and, for iteration 3 (Fig. 4d), the first torque command
+within 10 % of 12 N*m, every torque within +-30 N*mm of its final mean from
+0.02 s on, that final mean within 30 N*mm of zero, and the fluctuation after
+convergence within +-30 N*mm of its mean.
+
+A bad file raises :class:`ScenarioError`: one line, naming the key.
+"""
+from __future__ import annotations
+
+import bisect
+import difflib
+import importlib.resources
+import math
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from designer.errors import UserError
+from designer.tomlfile import parse_validated
+from designer.model import RobotParams
+from hil.results.metrics import COMPARISONS, METRICS, Check, MetricOptions
+from hil.robot.sensors import EncoderSettings, ImuSettings, SensorSettings
+
+PACKAGE = "hil.robot"
+FOLDER = "scenarios"  # hil/robot/scenarios/*.toml, package data
+
+
+class ScenarioError(UserError, ValueError):
+    """A scenario file is missing, unreadable or invalid; the message names the key."""
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """Initial state of the robot (angles in degrees, as Table 4 gives them)."""
+
+    phi_deg: float = 0.0
+    psi_deg: float = 0.0
+    phidot_radps: float = 0.0
+    psidot_radps: float = 0.0
+    v_mps: float = 0.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario (see the module docstring for the file format)."""
+
+    name: str
+    duration_s: float
+    profile: tuple[tuple[float, float], ...]
+    description: str = ""
+    flow_velocity_mps: float | None = None
+    initial: InitialState = field(default_factory=InitialState)
+    sensors: SensorSettings = field(default_factory=SensorSettings)
+    metric_options: MetricOptions = field(default_factory=MetricOptions)
+    checks: tuple[Check, ...] = ()
+    source: str = ""
+
+    def setpoint(self, t_s: float) -> float:
+        """``V_d(t)``: the last profile step at or before ``t_s`` (held), m/s."""
+        times = [t for t, _ in self.profile]
+        k = bisect.bisect_right(times, t_s + 1e-9) - 1
+        return self.profile[max(k, 0)][1]
+
+    def initial_state(self) -> np.ndarray:
+        """The plant's initial ``[x, v, phi, phidot, psi, psidot]`` (SI, x = 0)."""
+        i = self.initial
+        return np.array([0.0, i.v_mps, math.radians(i.phi_deg), i.phidot_radps,
+                         math.radians(i.psi_deg), i.psidot_radps])
+
+    def params(self, base: RobotParams) -> RobotParams:
+        """The design's robot parameters, with this scenario's flow velocity if it sets one."""
+        if self.flow_velocity_mps is None:
+            return base
+        return replace(base, flow_velocity_mps=self.flow_velocity_mps)
+
+    def periods(self, period_s: float) -> int:
+        """Number of control periods in ``duration_s``."""
+        return int(round(self.duration_s / period_s))
+
+
+# --- loading ---------------------------------------------------------------
+
+def builtin_names() -> list[str]:
+    """Names of the built-in scenarios."""
+    folder = importlib.resources.files(PACKAGE).joinpath(FOLDER)
+    if not folder.is_dir():  # an install without the package data
+        return []
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def load(name_or_path: str | Path) -> Scenario:
+    """A built-in scenario by name, or a scenario file by path."""
+    text = str(name_or_path)
+    if text in builtin_names():
+        resource = importlib.resources.files(PACKAGE).joinpath(FOLDER, f"{text}.toml")
+        return parse(resource.read_text(), f"scenario {text}")
+    path = Path(text)
+    if path.is_file():
+        try:
+            return parse(path.read_text(), str(path))
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ScenarioError(f"{path}: cannot read the scenario file ({exc.__class__.__name__})") from None
+    if path.suffix == ".toml" or len(path.parts) > 1:
+        raise ScenarioError(f"{path}: no such scenario file")
+    raise ScenarioError(f"scenario {text!r} does not exist{_suggest(text, builtin_names())}; "
+                        f"choose one of: {', '.join(builtin_names())}, or give a .toml file")
+
+
+def parse(text: str, source: str) -> Scenario:
+    """Parse and validate scenario TOML text; ``source`` names it in messages."""
+    return parse_validated(text, source, validate, ScenarioError)
+
+
+def validate(raw: dict[str, Any], source: str = "") -> Scenario:
+    """Check a parsed scenario; raise :class:`ScenarioError` naming the first bad key."""
+    _known("", raw, ("name", "description", "duration_s", "flow_velocity_mps", "setpoint",
+                     "initial", "sensors", "metrics", "checks"))
+    name = _str("name", _required("name", raw))
+    duration = _number("duration_s", _required("duration_s", raw))
+    if duration <= 0:
+        raise ScenarioError(f"duration_s: must be > 0, got {duration!r}")
+    flow = raw.get("flow_velocity_mps")
+    setpoint = _table("setpoint", _required("setpoint", raw))
+    _known("setpoint", setpoint, ("profile",))
+    initial = _table("initial", raw.get("initial", {}))
+    _known("initial", initial, [f.name for f in fields(InitialState)])
+    return Scenario(
+        name=name,
+        duration_s=duration,
+        profile=_profile(_required("setpoint.profile", setpoint, "profile"), duration),
+        description=_str("description", raw.get("description", "")),
+        flow_velocity_mps=None if flow is None else _number("flow_velocity_mps", flow),
+        initial=InitialState(**{k: _number(f"initial.{k}", v) for k, v in initial.items()}),
+        sensors=_sensors(_table("sensors", raw.get("sensors", {}))),
+        metric_options=_metric_options(_table("metrics", raw.get("metrics", {}))),
+        checks=_checks(raw.get("checks", [])),
+        source=source,
+    )
+
+
+# --- sections ----------------------------------------------------------------
+
+def _profile(value: Any, duration: float) -> tuple[tuple[float, float], ...]:
+    where = "setpoint.profile"
+    if not isinstance(value, list) or not value:
+        raise ScenarioError(f"{where}: must be a non-empty list of [t_s, v_mps] steps")
+    steps = []
+    for k, step in enumerate(value):
+        at = f"{where}[{k}]"
+        if not isinstance(step, list) or len(step) != 2:
+            raise ScenarioError(f"{at}: must be a pair [t_s, v_mps], got {step!r}")
+        t, v = _number(at, step[0]), _number(at, step[1])
+        if k == 0 and t != 0.0:
+            raise ScenarioError(f"{at}: the first step must be at t_s = 0, got {t!r}")
+        if steps and t <= steps[-1][0]:
+            raise ScenarioError(f"{at}: times must increase, got {t!r} after {steps[-1][0]!r}")
+        if t >= duration:
+            raise ScenarioError(f"{at}: t_s = {t!r} is not before duration_s = {duration!r}")
+        steps.append((t, v))
+    return tuple(steps)
+
+
+def _sensors(raw: dict[str, Any]) -> SensorSettings:
+    _known("sensors", raw, ("seed", "imu", "encoders"))
+    imu = _table("sensors.imu", raw.get("imu", {}))
+    _known("sensors.imu", imu, ("noise_std", "bias", "latency_periods"))
+    enc = _table("sensors.encoders", raw.get("encoders", {}))
+    _known("sensors.encoders", enc, ("counts_per_rev", "noise_std_radps", "bias_radps", "latency_periods"))
+    noise = _numbers("sensors.imu.noise_std", imu.get("noise_std", [0.0] * 4), 4)
+    if min(noise) < 0:
+        raise ScenarioError(f"sensors.imu.noise_std: must be >= 0, got {list(noise)!r}")
+    enc_noise = _number("sensors.encoders.noise_std_radps", enc.get("noise_std_radps", 0.0))
+    if enc_noise < 0:
+        raise ScenarioError(f"sensors.encoders.noise_std_radps: must be >= 0, got {enc_noise!r}")
+    return SensorSettings(
+        imu=ImuSettings(noise, _numbers("sensors.imu.bias", imu.get("bias", [0.0] * 4), 4),
+                        _int("sensors.imu.latency_periods", imu.get("latency_periods", 0))),
+        encoders=EncoderSettings(
+            _int("sensors.encoders.counts_per_rev", enc.get("counts_per_rev", 0)),
+            enc_noise,
+            _number("sensors.encoders.bias_radps", enc.get("bias_radps", 0.0)),
+            _int("sensors.encoders.latency_periods", enc.get("latency_periods", 0))),
+        seed=_int("sensors.seed", raw.get("seed", 0)),
+    )
+
+
+def _metric_options(raw: dict[str, Any]) -> MetricOptions:
+    names = [f.name for f in fields(MetricOptions)]
+    _known("metrics", raw, names)
+    values = {k: _number(f"metrics.{k}", v) for k, v in raw.items()}
+    for k, v in values.items():
+        if v < 0 or (v == 0 and k != "after_s") or (k == "final_fraction" and v > 1):
+            rule = "in (0, 1]" if k == "final_fraction" else ">= 0" if k == "after_s" else "> 0"
+            raise ScenarioError(f"metrics.{k}: must be {rule}, got {v!r}")
+    return MetricOptions(**values)
+
+
+def _checks(value: Any) -> tuple[Check, ...]:
+    if not isinstance(value, list):
+        raise ScenarioError("checks: must be an array of tables [[checks]]")
+    out: list[Check] = []
+    for k, raw in enumerate(value):
+        at = f"checks[{k}]"
+        c = _table(at, raw)
+        _known(at, c, ("name", "metric", "compare", "threshold", "claim"))
+        name = _str(f"{at}.name", _required(f"{at}.name", c, "name"))
+        if any(prev.name == name for prev in out):
+            raise ScenarioError(f"{at}.name: duplicate check name {name!r}")
+        metric = _str(f"{at}.metric", _required(f"{at}.metric", c, "metric"))
+        if metric not in METRICS:
+            raise ScenarioError(f"{at}.metric: unknown metric {metric!r}{_suggest(metric, list(METRICS))}")
+        compare = _str(f"{at}.compare", _required(f"{at}.compare", c, "compare"))
+        if compare not in COMPARISONS:
+            raise ScenarioError(f"{at}.compare: must be one of {', '.join(COMPARISONS)}, got {compare!r}")
+        th_raw = _required(f"{at}.threshold", c, "threshold")
+        threshold: float | tuple[float, float]
+        if compare == "between":
+            threshold = _numbers(f"{at}.threshold", th_raw, 2)  # type: ignore[assignment]
+            if threshold[0] > threshold[1]:
+                raise ScenarioError(f"{at}.threshold: [low, high] needs low <= high, got {list(threshold)!r}")
+        else:
+            threshold = _number(f"{at}.threshold", th_raw)
+        out.append(Check(name, metric, compare, threshold, _str(f"{at}.claim", c.get("claim", ""))))
+    return tuple(out)
+
+
+# --- value checks ------------------------------------------------------------
+
+def _suggest(name: str, choices: list[str]) -> str:
+    close = difflib.get_close_matches(name, choices, n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _known(where: str, table: dict[str, Any], allowed: Any) -> None:
+    allowed = list(allowed)
+    for key in table:
+        if key not in allowed:
+            full = f"{where}.{key}" if where else key
+            raise ScenarioError(f"{full}: unknown key{_suggest(key, allowed)}")
+
+
+def _required(where: str, table: dict[str, Any], key: str | None = None) -> Any:
+    key = key or where
+    if key not in table:
+        raise ScenarioError(f"{where}: missing")
+    return table[key]
+
+
+def _table(where: str, value: Any) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise ScenarioError(f"{where}: must be a table, got {value!r}")
+    return value
+
+
+def _str(where: str, value: Any) -> str:
+    if not isinstance(value, str):
+        raise ScenarioError(f"{where}: must be a string, got {value!r}")
+    return value
+
+
+def _number(where: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(f"{where}: must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ScenarioError(f"{where}: must be finite, got {value!r}")
+    return float(value)
+
+
+def _numbers(where: str, value: Any, n: int) -> tuple[float, ...]:
+    if not isinstance(value, list) or len(value) != n:
+        raise ScenarioError(f"{where}: must be a list of {n} numbers, got {value!r}")
+    return tuple(_number(where, v) for v in value)
+
+
+def _int(where: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ScenarioError(f"{where}: must be an integer, got {value!r}")
+    if value < 0:
+        raise ScenarioError(f"{where}: must be >= 0, got {value!r}")
+    return value

@@ -1,0 +1,271 @@
+"""Sensor models: the IMU and the three wheel encoders, producing wire integers.
+
+Each sensor measures the plant (:class:`hil.robot.plant.Plant`) once per control
+period and returns the RAW integers the firmware receives, in the design's
+fixed-point formats (``design.json`` ``fixed_point.formats[...]``) and limited
+to the signal's range in the wire schema (``designer.wire.by_name(doc)``, the
+same ``raw_min``/``raw_max`` the DBC and the firmware's codec use).
+
+Per channel, in this order:
+
+1. the true value (IMU: ``phi, phidot, psi, psidot``; encoders: see below);
+2. ``+ bias + std * n`` with ``n`` standard normal from the sensor's own
+   seeded ``numpy`` generator (drawn every period, whatever the std, so the
+   noise of one channel does not depend on the settings of another);
+3. quantization: ``QFormat.to_raw`` (round to nearest, half away from zero),
+   then clamp to ``[raw_min, raw_max]`` of the signal;
+4. latency: a FIFO of ``latency_periods`` words; the output at period ``k``
+   is the measurement of period ``k - N``. Before N measurements exist the
+   FIFO holds copies of the first one (the sensor reads its initial value).
+
+Encoders: wheel ``i`` has turned ``theta_i = x / R`` (eq. (16) integrated).
+With ``counts_per_rev = C > 0`` the encoder counts ``n = floor(theta C / 2 pi)``
+and the speed is the count difference over the period,
+``omega = (n_k - n_{k-1}) 2 pi / (C T)``: speeds below one count per period
+read zero and every speed is a multiple of ``2 pi / (C T)``. The first period
+differences against the angle one period earlier at the true speed, so a
+robot that starts moving reads its speed at once. ``C = 0`` is an ideal
+encoder that reads the speed of eq. (16) exactly.
+
+With every noise, bias and latency zero (the default) and ``C = 0``, each raw
+value is exactly the rounded true value.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from designer.qformat import QFormat
+from designer.wire import Signal, by_name
+
+IMU_SIGNALS = ("PHI", "PHIDOT", "PSI", "PSIDOT")
+"""IMU message signals, in the order of the raw tuple: ``x_s`` of Section 4."""
+IMU_FORMATS = ("phi", "phidot", "psi", "psidot")
+WHEEL_SIGNALS = ("OMEGA1", "OMEGA2", "OMEGA3")
+
+
+@dataclass(frozen=True)
+class ImuSettings:
+    """IMU errors, per channel ``[phi, phidot, psi, psidot]`` (rad, rad/s).
+
+    Attributes
+    ----------
+    noise_std : tuple of 4 float
+        Standard deviation of the Gaussian noise.
+    bias : tuple of 4 float
+        Constant offset added to the true value.
+    latency_periods : int
+        Whole control periods of delay.
+    """
+
+    noise_std: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    bias: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    latency_periods: int = 0
+
+
+@dataclass(frozen=True)
+class EncoderSettings:
+    """Encoder errors, the same for the three wheels.
+
+    Attributes
+    ----------
+    counts_per_rev : int
+        Counts per wheel revolution; 0 reads the speed of eq. (16) exactly.
+    noise_std_radps : float
+        Gaussian noise on each measured speed, rad/s.
+    bias_radps : float
+        Offset of each measured speed, rad/s.
+    latency_periods : int
+        Whole control periods of delay.
+    """
+
+    counts_per_rev: int = 0
+    noise_std_radps: float = 0.0
+    bias_radps: float = 0.0
+    latency_periods: int = 0
+
+
+@dataclass(frozen=True)
+class SensorSettings:
+    """Both sensors and the seed of their noise generators."""
+
+    imu: ImuSettings = field(default_factory=ImuSettings)
+    encoders: EncoderSettings = field(default_factory=EncoderSettings)
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Channel:
+    """A value's way onto the wire: its format and its signal in the schema."""
+
+    fmt: QFormat
+    signal: Signal
+
+    @classmethod
+    def of(cls, doc: dict[str, Any], message: str, signal: str, fmt_name: str) -> "Channel":
+        """The channel of ``message.signal`` in format ``fmt_name`` of a design."""
+        f = doc["fixed_point"]["formats"][fmt_name]
+        fmt = QFormat(int(f["word_bits"]), int(f["frac_bits"]))
+        sig = {s.name: s for s in by_name(doc)[message].signals}[signal]
+        if sig.scale != fmt.lsb:
+            raise ValueError(f"{message}.{signal}: DBC scale {sig.scale!r} is not the LSB of {fmt.name}")
+        return cls(fmt, sig)
+
+    def to_raw(self, value: float) -> int:
+        """Round like ``QFormat.to_raw`` and clamp to the signal's DBC range.
+
+        Infinite values saturate; NaN raises ``ValueError`` (a diverged plant
+        has no reading).
+        """
+        if math.isnan(value):
+            raise ValueError(f"{self.signal.name}: cannot encode NaN")
+        # Clip far outside the range first so huge values do not overflow.
+        bound = (max(abs(self.signal.raw_min), abs(self.signal.raw_max)) + 1) * self.fmt.lsb
+        raw = self.fmt.to_raw(min(bound, max(-bound, value)))
+        return max(self.signal.raw_min, min(self.signal.raw_max, raw))
+
+
+class _Delay:
+    """A FIFO of ``n`` periods, filled with the first value it is given."""
+
+    def __init__(self, n: int) -> None:
+        if int(n) != n or n < 0:
+            raise ValueError(f"latency_periods must be an integer >= 0, got {n!r}")
+        self.n = int(n)
+        self._fifo: deque[tuple[int, ...]] = deque()
+
+    def push(self, value: tuple[int, ...]) -> tuple[int, ...]:
+        if not self._fifo:
+            self._fifo.extend([value] * self.n)
+        self._fifo.append(value)
+        return self._fifo.popleft()
+
+
+class Imu:
+    """Attitude and rates: raw ``(PHI, PHIDOT, PSI, PSIDOT)`` per period.
+
+    Parameters
+    ----------
+    doc : dict
+        ``design.json`` as a dict.
+    settings : ImuSettings
+    rng : numpy.random.Generator
+    """
+
+    def __init__(self, doc: dict[str, Any], settings: ImuSettings, rng: np.random.Generator) -> None:
+        self.channels = [Channel.of(doc, "IMU", s, f) for s, f in zip(IMU_SIGNALS, IMU_FORMATS)]
+        self.std = _floats(settings.noise_std, 4, "imu.noise_std")
+        self.bias = _floats(settings.bias, 4, "imu.bias")
+        if np.any(self.std < 0):
+            raise ValueError("imu.noise_std must be >= 0")
+        self.rng = rng
+        self._delay = _Delay(settings.latency_periods)
+
+    def sample(self, state: Sequence[float]) -> tuple[int, int, int, int]:
+        """Measure the plant state ``[x, v, phi, phidot, psi, psidot]``."""
+        true = np.asarray(state, dtype=float)[2:6]
+        noisy = true + self.bias + self.std * self.rng.standard_normal(4)
+        raw = tuple(c.to_raw(float(v)) for c, v in zip(self.channels, noisy))
+        return self._delay.push(raw)  # type: ignore[return-value]
+
+
+class Encoders:
+    """Three wheel encoders: raw ``(OMEGA1, OMEGA2, OMEGA3)`` per period.
+
+    Parameters
+    ----------
+    doc : dict
+        ``design.json`` as a dict.
+    settings : EncoderSettings
+    period_s : float
+        Control period T, the time between two count readings.
+    rng : numpy.random.Generator
+    """
+
+    def __init__(self, doc: dict[str, Any], settings: EncoderSettings, period_s: float,
+                 rng: np.random.Generator) -> None:
+        self.channels = [Channel.of(doc, "WHEELS", s, "omega") for s in WHEEL_SIGNALS]
+        if int(settings.counts_per_rev) != settings.counts_per_rev or settings.counts_per_rev < 0:
+            raise ValueError(f"encoders.counts_per_rev must be an integer >= 0, got {settings.counts_per_rev!r}")
+        if settings.noise_std_radps < 0:
+            raise ValueError("encoders.noise_std_radps must be >= 0")
+        self.cpr = int(settings.counts_per_rev)
+        self.std = float(settings.noise_std_radps)
+        self.bias = float(settings.bias_radps)
+        self.period_s = float(period_s)
+        self.rng = rng
+        self._delay = _Delay(settings.latency_periods)
+        self._prev: np.ndarray | None = None
+
+    @property
+    def speed_lsb_radps(self) -> float:
+        """Speed of one count per period, ``2 pi / (C T)``; 0 for an ideal encoder."""
+        return 2.0 * math.pi / (self.cpr * self.period_s) if self.cpr else 0.0
+
+    def counts(self, angles_rad: Sequence[float]) -> np.ndarray:
+        """Encoder counts of the wheel angles, ``floor(theta C / 2 pi)``."""
+        return np.floor(np.asarray(angles_rad, dtype=float) * self.cpr / (2.0 * math.pi))
+
+    def sample(self, angles_rad: Sequence[float], speeds_radps: Sequence[float]) -> tuple[int, int, int]:
+        """Measure the wheels from their angles and (for ``C = 0``) true speeds."""
+        speeds = np.asarray(speeds_radps, dtype=float)
+        if self.cpr:
+            now = self.counts(angles_rad)
+            if self._prev is None:
+                self._prev = self.counts(np.asarray(angles_rad, dtype=float) - speeds * self.period_s)
+            speeds = (now - self._prev) * self.speed_lsb_radps
+            self._prev = now
+        noisy = speeds + self.bias + self.std * self.rng.standard_normal(3)
+        raw = tuple(c.to_raw(float(v)) for c, v in zip(self.channels, noisy))
+        return self._delay.push(raw)  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class SensorFrame:
+    """One period's raw readings, as the IMU and WHEELS messages carry them."""
+
+    imu: tuple[int, int, int, int]
+    omega: tuple[int, int, int]
+
+
+class Sensors:
+    """The IMU and the encoders of one robot, with independent seeded noise.
+
+    The two generators are spawned from ``numpy.random.SeedSequence(seed)``:
+    the same seed repeats a run exactly, another seed gives other noise.
+
+    Parameters
+    ----------
+    doc : dict
+        ``design.json`` as a dict (formats, wire schema, control rate).
+    settings : SensorSettings, optional
+        Ideal sensors by default.
+    """
+
+    def __init__(self, doc: dict[str, Any], settings: SensorSettings | None = None) -> None:
+        settings = settings or SensorSettings()
+        imu_seed, enc_seed = np.random.SeedSequence(settings.seed).spawn(2)
+        self.period_s = 1.0 / float(doc["sampled"]["rate_hz"])
+        self.imu = Imu(doc, settings.imu, np.random.default_rng(imu_seed))
+        self.encoders = Encoders(doc, settings.encoders, self.period_s, np.random.default_rng(enc_seed))
+
+    def sample(self, plant: Any) -> SensorFrame:
+        """Read a :class:`hil.robot.plant.Plant` (``state``, ``wheel_angles_rad``, ``wheel_speeds_radps``)."""
+        return SensorFrame(self.imu.sample(plant.state),
+                           self.encoders.sample(plant.wheel_angles_rad, plant.wheel_speeds_radps))
+
+
+def setpoint_raw(doc: dict[str, Any], v_mps: float) -> int:
+    """The raw ``SETPOINT.V_REF`` of a velocity in m/s (rounded and clamped like a sensor)."""
+    return Channel.of(doc, "SETPOINT", "V_REF", "v_ref").to_raw(float(v_mps))
+
+
+def _floats(values: Sequence[float], n: int, what: str) -> np.ndarray:
+    arr = np.asarray(values, dtype=float).reshape(-1)
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what} must be {n} finite numbers, got {values!r}")
+    return arr

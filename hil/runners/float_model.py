@@ -1,0 +1,32 @@
+"""The reference run: the plant in closed loop with the floating-point controller.
+
+No firmware, no wire, no quantization: true states in, real torques out
+(designer/controller.py). ``pipebot reproduce`` puts it beside the firmware's
+runs, so a difference between them is the firmware's.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from designer import controller
+from designer.design import Design
+from hil.robot.plant import HIL_SUBSTEPS, Plant
+from hil.results.recorder import COLUMNS
+from hil.robot.scenario import Scenario
+
+
+def run(sc: Scenario, design: Design, substeps: int = HIL_SUBSTEPS) -> dict[str, np.ndarray]:
+    """The trajectory as arrays named like trajectories.csv's columns (the runners' sub-steps by default)."""
+    ts = design.pid.ts
+    limit = design.doc["pid"]["torque_limit_Nm"]
+    plant = Plant(sc.params(design.params), sc.initial_state(), substeps)
+    state = controller.FloatControllerState()
+    rows = []
+    for k in range(sc.periods(ts)):
+        x, vd = plant.state, sc.setpoint(k * ts)
+        tau = controller.step(design.lqr.K, design.pid, design.params.wheel_radius_m, limit,
+                              state, x[2:], plant.wheel_speeds_radps, vd)
+        rows.append([k * ts, *x[1:], *tau, vd])
+        plant.step(tau, ts)
+    cols = np.array(rows).T
+    return dict(zip(COLUMNS[:-1], cols))

@@ -1,0 +1,256 @@
+"""``pipebot reproduce``: the paper's Section 5, claim by claim, on the whole chain.
+
+Design from the ``paper`` preset, generate, build, run paper-1..3 over each
+transport in lockstep, and the floating-point reference beside them. Each
+claim is a check of a scenario (hil/robot/scenarios/*.toml), plus the gain matrix;
+nothing here is tuned to make a claim hold.
+"""
+from __future__ import annotations
+
+import importlib.resources
+import json
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from designer import config
+from designer.codegen import generate
+from designer.design import Design, make_design
+from designer.design_file import canonical_json
+from designer.fileio import write_atomic
+from designer.firmware_build import build_firmware
+from hil.runners import float_model
+from hil.robot import scenario as scenarios
+from hil.results.metrics import Trajectory, compute, evaluate
+from hil.results.plots import fig4
+from hil.runners.session import RunResult, TransportOptions, run
+
+PAPER_SCENARIOS = ("paper-1", "paper-2", "paper-3")
+PIL_CORE = "cortex-m3"
+
+
+@dataclass
+class Row:
+    """One claim: the paper's figure, and what each column measured."""
+
+    claim: str
+    paper: str
+    measured: dict[str, str] = field(default_factory=dict)
+    passed: dict[str, bool | None] = field(default_factory=dict)
+
+    @property
+    def verdict(self) -> str:
+        vals = [v for v in self.passed.values() if v is not None]
+        if vals and all(vals):
+            return "holds"
+        if vals and not any(vals):
+            return "does not hold"
+        failing = [k for k, v in self.passed.items() if v is False]
+        return "partly (not: " + ", ".join(failing) + ")" if vals else "not a claim"
+
+
+def published_gain() -> np.ndarray:
+    text = importlib.resources.files("hil.runners").joinpath("paper_gain.toml").read_text()
+    return np.array(tomllib.loads(text)["K"])
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "none"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def _threshold(c) -> str:
+    th = c.threshold
+    unit = " s" if c.metric.endswith("_s") else " N*m" if c.metric.endswith("_Nm") else ""
+    return (f"{c.compare} {th[0]:g}..{th[1]:g}" if isinstance(th, tuple) else f"{c.compare} {th:g}") + unit
+
+
+def gain_row(design: Design, transports: list[str]) -> Row:
+    k = design.lqr.K
+    pub = published_gain()
+    same = bool(np.array_equal(np.round(k, 4) + 0.0, pub))
+    fx = design.doc["quantization"]["coefficients"]
+    kq_err = max(v["abs_error"] for n, v in fx.items() if n.startswith("K["))
+    row = Row("gain matrix K (Section 5)", "printed to 4 decimals")
+    row.measured["float model"] = "equal to 4 decimals" if same else f"differs by {np.abs(k - pub).max():.1e}"
+    row.passed["float model"] = same
+    for t in transports:  # the firmware runs the quantized gain
+        row.measured[t] = f"K_q within {kq_err:.1e}"
+        row.passed[t] = None
+    return row
+
+
+def run_all(out: Path, transports: list[str], cc: str = "gcc", plot: bool = True,
+            progress=print) -> dict[str, Any]:
+    """Run the whole reproduction into ``out``; returns the table as a dict."""
+    out.mkdir(parents=True, exist_ok=True)
+    design = make_design(config.load(preset="paper"))
+    write_atomic(out / "build" / "design.json", canonical_json(design.doc))
+    smp = design.doc["sampled"]
+    progress(f"design {design.hash[:16]}: K computed; loops sampled at {smp['rate_hz']:g} Hz have spectral radius "
+             f"{smp['stabilizer']['spectral_radius']:.4f} (stabilizer) and {smp['velocity']['spectral_radius']:.4f} (velocity)")
+    generate(design.doc, out / "build" / "generated")
+    art = build_firmware(design.doc, out / "build", cc)
+    progress(f"firmware built with {cc}: {art.host_program}")
+    notes: list[str] = []
+    if "pil" in transports:
+        missing = pil_missing()
+        if missing:
+            transports = [t for t in transports if t != "pil"]
+            notes.append(f"pil column left out: {missing}")
+            progress(notes[-1])
+        else:
+            art = replace(art, elf=build_firmware(design.doc, out / "build", target=PIL_CORE).elf)
+            progress(f"{PIL_CORE} image built: {art.elf}")
+
+    columns = ["float model", *transports]
+    instructions: dict[str, Any] = {}
+    rows: list[Row] = [gain_row(design, transports)]
+    runs: dict[str, dict[str, Any]] = {}
+    float_arrays = {}
+    errors: dict[str, str] = {}
+    for name in PAPER_SCENARIOS:
+        sc = scenarios.load(name)
+        arrays = float_model.run(sc, design)
+        float_arrays[name] = arrays
+        traj = Trajectory.from_arrays(*(arrays[c] for c in ("t_s", "v_mps", "phi_rad", "phidot_radps", "psi_rad",
+                                                           "psidot_radps", "tau1_Nm", "tau2_Nm", "tau3_Nm",
+                                                           "v_ref_mps")))
+        results = {"float model": evaluate(sc.checks, compute(traj, sc.metric_options))}
+        for t in transports:
+            r: RunResult = run(design.doc, sc, art, TransportOptions(transport=t), out / "runs" / f"{name}-{t}",
+                               plot=plot)
+            runs.setdefault(name, {})[t] = r
+            results[t] = r.checks
+            if "instructions_per_step" in r.timing:
+                instructions[name] = r.timing["instructions_per_step"]
+            if r.outcome.error:
+                errors[f"{name} over {t}"] = r.outcome.error
+            progress(f"{name} over {t}: {r.outcome.steps_done} steps, "
+                     f"{sum(c.passed for c in r.checks)}/{len(r.checks)} checks pass"
+                     + (f", ERROR {r.outcome.error}" if r.outcome.error else ""))
+        for i, check in enumerate(sc.checks):
+            row = Row(f"{name}: {check.name}", _threshold(check))
+            for col in columns:
+                res = results.get(col)
+                if res and i < len(res):
+                    row.measured[col] = _fmt(res[i].measured)
+                    row.passed[col] = res[i].passed
+                else:
+                    row.measured[col], row.passed[col] = "no run", False
+            rows.append(row)
+    rows.append(_initial_range_row(rows, columns))
+    if instructions:
+        rows.append(_instructions_row(instructions, columns))
+    bitexact = _bit_identical(runs, transports)
+    if plot:
+        ref = transports[0] if transports else None
+        series = [(f"iteration {n[-1]} ({ref})", _arrays(runs[n][ref].folder)) for n in PAPER_SCENARIOS] if ref else []
+        series += [(f"iteration {n[-1]} (float)", float_arrays[n]) for n in PAPER_SCENARIOS]
+        fig4(series, _arrays(runs["paper-3"][ref].folder) if ref else float_arrays["paper-3"], out / "fig4.png",
+             "pipebot reproduce: Fig. 4 (torques: iteration 3)")
+    table = {"design_hash": design.hash, "columns": columns, "errors": errors, "bit_identical": bitexact,
+             "notes": notes, "instructions_per_step": instructions,
+             "rows": [{"claim": r.claim, "paper": r.paper, "measured": r.measured, "passed": r.passed,
+                       "verdict": r.verdict} for r in rows]}
+    (out / "reproduction.json").write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
+    write_atomic(out / "reproduction.md", markdown(table, design))
+    return table
+
+
+def _arrays(folder: Path) -> dict[str, np.ndarray]:
+    import csv
+    with open(folder / "trajectories.csv") as f:
+        rows = list(csv.reader(f))
+    head, body = rows[0], rows[1:]
+    return {h: np.array([float(r[i]) for r in body]) for i, h in enumerate(head) if h != "firmware_state"}
+
+
+def _bit_identical(runs: dict[str, dict[str, RunResult]], transports: list[str]) -> dict[str, bool]:
+    out = {}
+    for name, by_t in runs.items():
+        torques = {t: _arrays(r.folder) for t, r in by_t.items() if not r.outcome.error}
+        if len(torques) < 2:
+            continue
+        ref = next(iter(torques.values()))
+        out[name] = all(all(np.array_equal(ref[f"tau{i}_Nm"], a[f"tau{i}_Nm"]) for i in (1, 2, 3))
+                        for a in torques.values())
+    return out
+
+
+def pil_missing() -> str | None:
+    """Why the pil column cannot run here, or None when it can."""
+    import shutil
+
+    for tool, package in (("qemu-system-arm", "qemu-system-arm"), ("arm-none-eabi-gcc", "gcc-arm-none-eabi")):
+        if shutil.which(tool) is None:
+            return f"{tool} is not installed (apt-get install --no-install-recommends {package})"
+    return None
+
+
+def _instructions_row(instructions: dict[str, Any], columns: list[str]) -> Row:
+    """Not a claim of the paper: the cost of a control step on the emulated Cortex-M."""
+    row = Row(f"instructions per control step on {PIL_CORE} (min/median/max; not in the paper)", "-")
+    worst = [v for v in instructions.values() if v["steps"]]
+    for col in columns:
+        row.passed[col] = None
+        row.measured[col] = ""
+    if worst:
+        row.measured["pil"] = (f"{min(v['min'] for v in worst)}/{sorted(v['median'] for v in worst)[len(worst) // 2]:g}/"
+                               f"{max(v['max'] for v in worst)}")
+    return row
+
+
+def _initial_range_row(rows: list[Row], columns: list[str]) -> Row:
+    """Abstract: initial values between -25 and +25 deg are stabilized; measured: the largest initial angle of
+    paper-1..3, and whether every scenario's angles were stabilized."""
+    largest = max(max(abs(sc.initial.phi_deg), abs(sc.initial.psi_deg))
+                  for sc in (scenarios.load(n) for n in PAPER_SCENARIOS))
+    row = Row("initial angles within +-25 deg are stabilized (Abstract)", "|phi0|, |psi0| up to 25 deg")
+    for col in columns:
+        ok = all(r.passed.get(col) for r in rows if "stabilized" in r.claim and r.claim.startswith("paper-"))
+        row.measured[col] = f"from up to {largest:g} deg" if ok else "not all"
+        row.passed[col] = ok
+    return row
+
+
+def markdown(table: dict[str, Any], design: Design) -> str:
+    """reproduction.md: the table, the figure, what differs."""
+    cols = table["columns"]
+    lines = [
+        "# Reproduction of Section 5",
+        "",
+        "Produced by `pipebot reproduce` (design "
+        f"`{table['design_hash'][:16]}`, preset `paper`, 1 kHz, lockstep). Each row is a claim of the paper;",
+        "the float model is the plant in closed loop with the floating-point controller, the other columns",
+        "are the compiled firmware over each transport. Nothing is tuned to make a claim hold.",
+        "",
+        "| claim | paper | " + " | ".join(cols) + " | verdict |",
+        "|---|---|" + "---|" * len(cols) + "---|",
+    ]
+    for r in table["rows"]:
+        cells = []
+        for c in cols:
+            p = r["passed"].get(c)
+            mark = "" if p is None else (" ✓" if p else " ✗")
+            cells.append(r["measured"].get(c, "") + mark)
+        lines.append(f"| {r['claim']} | {r['paper']} | " + " | ".join(cells) + f" | {r['verdict']} |")
+    lines += ["", "![Fig. 4 as reproduced](fig4.png)", ""]
+    if table["bit_identical"]:
+        same = all(table["bit_identical"].values())
+        lines.append("Torques over " + ", ".join(cols[1:]) + ": "
+                     + ("bit-identical in every scenario." if same else
+                        "NOT bit-identical: " + ", ".join(k for k, v in table["bit_identical"].items() if not v)))
+    for where, err in table["errors"].items():
+        lines.append(f"- {where}: {err}")
+    for note in table["notes"]:
+        lines.append(f"- {note}")
+    lines += ["", "Metric definitions: hil/results/metrics.py; the claims as checks: hil/robot/scenarios/paper-*.toml;",
+              "the paper's inconsistencies and the readings implemented: docs/errata.md.", ""]
+    return "\n".join(lines)

@@ -1,0 +1,52 @@
+"""``pipebot design``: compute the controller and write ``design.json``."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from designer import config
+from designer.errors import UserError
+from designer.design import make_design
+from designer.design_file import canonical_json
+from designer.fileio import write_atomic
+from designer.report import summary
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("design", help="compute LQR and PID gains, fixed-point formats; write design.json")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--config", metavar="FILE", help="TOML design config")
+    src.add_argument("--preset", metavar="NAME", help="built-in preset (default: paper)")
+    p.add_argument("--rate", type=float, metavar="HZ", help="control rate, overrides control.rate_hz")
+    p.add_argument("--discrete", action="store_true", help="design K with dlqr on the ZOH plant at the rate")
+    p.add_argument("-o", "--output", metavar="DIR", default="build", help="where design.json goes (default: build/)")
+    p.add_argument("--json", action="store_true", help="print design.json to standard output instead of the summary")
+    p.set_defaults(run=run)
+
+
+def load_config(args: argparse.Namespace) -> config.Config:
+    """The config named by ``--config``/``--preset``, with ``--rate`` applied."""
+    cfg = config.load(args.config, args.preset)
+    if args.rate is not None:
+        try:
+            cfg = cfg.with_rate(args.rate)
+        except config.ConfigError as exc:
+            raise config.ConfigError(f"--rate: {str(exc).split(': ', 1)[-1]}") from None
+    return cfg
+
+
+def run(args: argparse.Namespace) -> int:
+    design = make_design(load_config(args), discrete=args.discrete)
+    text = canonical_json(design.doc)
+    out = Path(args.output) / "design.json"
+    try:
+        write_atomic(out, text)
+    except OSError as exc:
+        raise UserError(f"-o {args.output}: cannot write design.json ({exc.strerror or exc.__class__.__name__})") from None
+    if args.json:
+        sys.stdout.write(text)
+    else:
+        print(summary(design))
+        print(f"\nwrote {out}")
+    return 0

@@ -1,0 +1,23 @@
+"""``pipebot generate``: render the C headers, the C message codec and the DBC from design.json."""
+from __future__ import annotations
+
+import argparse
+
+from designer.codegen import generate
+from designer.design_file import load_design
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("generate", help="render C headers, the C codec and the DBC from design.json")
+    p.add_argument("--design", metavar="FILE", default="build/design.json", help="default: build/design.json")
+    p.add_argument("-o", "--output", metavar="DIR", default="build/generated", help="default: build/generated/")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    doc = load_design(args.design)
+    written = generate(doc, args.output)
+    print(f"design {doc['design_hash'][:16]} -> {args.output}/")
+    for path, size in written.items():
+        print(f"    {path.name:16s} {size:7d} bytes")
+    return 0
