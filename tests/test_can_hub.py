@@ -1,4 +1,4 @@
-"""Tests of hil/links/can_hub.py: the user-space socketcand-protocol virtual CAN bus.
+"""Tests of hil/links/can_hub/ (the package): the user-space socketcand-protocol virtual CAN bus.
 
 Real sockets on 127.0.0.1, ephemeral ports, every wait bounded. The clients
 are python-can's own ``socketcand`` interface (unchanged), a raw TCP client

@@ -23,15 +23,7 @@
 /* Bytes looked at per receive call; more than the longest element, so one
  * read always reaches the '>' of a complete element. */
 #define PEEK_MAX (PB_SOCKETCAND_ELEMENT_MAX + 128)
-#define MAX_TOKENS 5
-#define SFF_MASK 0x7FFu
-#define EFF_MASK 0x1FFFFFFFu
 #define SHOWN_MAX 60 /* characters of a bad reply quoted in an error */
-
-typedef struct {
-    const char *p;
-    size_t n;
-} tok_t;
 
 #if defined(__GNUC__)
 static void fail(pb_socketcand_t *S, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
@@ -84,99 +76,7 @@ static int set_nonblocking(int fd)
     return (flags < 0 || fcntl(fd, F_SETFL, flags | O_NONBLOCK) < 0) ? -1 : 0;
 }
 
-static bool is_space(char c)
-{
-    return c == ' ' || c == '\t' || c == '\r' || c == '\n';
-}
-
-static int hex_value(char c)
-{
-    if (c >= '0' && c <= '9') {
-        return c - '0';
-    }
-    if (c >= 'A' && c <= 'F') {
-        return c - 'A' + 10;
-    }
-    if (c >= 'a' && c <= 'f') {
-        return c - 'a' + 10;
-    }
-    return -1;
-}
-
-static bool tok_is(const tok_t *t, const char *word)
-{
-    const size_t n = strlen(word);
-    return t->n == n && memcmp(t->p, word, n) == 0;
-}
-
-/* Split elem[0..len) at white space; returns the number of tokens, or
- * MAX_TOKENS + 1 when there are more than MAX_TOKENS. */
-static unsigned tokenize(const char *s, size_t len, tok_t tok[MAX_TOKENS])
-{
-    unsigned n = 0u;
-    size_t i = 0u;
-    while (i < len) {
-        size_t start;
-        if (is_space(s[i])) {
-            ++i;
-            continue;
-        }
-        if (n == MAX_TOKENS) {
-            return MAX_TOKENS + 1u;
-        }
-        start = i;
-        while (i < len && !is_space(s[i])) {
-            ++i;
-        }
-        tok[n].p = &s[start];
-        tok[n].n = i - start;
-        ++n;
-    }
-    return n;
-}
-
 /* ---- receive ---------------------------------------------------------------- */
-
-/* Feed received bytes to the element scanner (see the header for what is
- * a drop). A complete element sets elem_ready; the callers hand in at most
- * one '>', as the last byte. */
-static void feed(pb_socketcand_t *S, const char *p, size_t n)
-{
-    for (size_t i = 0u; i < n; ++i) {
-        const char c = p[i];
-        if (!S->in_elem) {
-            if (c == '<') {
-                if (S->garbage) {
-                    S->bad_pending++;
-                    S->garbage = false;
-                }
-                S->in_elem = true;
-                S->elem_overlong = false;
-                S->elem_len = 0u;
-            } else if (c == '>') {
-                S->bad_pending++; /* a '>' without its '<' ends a run of garbage */
-                S->garbage = false;
-            } else if (!is_space(c)) {
-                S->garbage = true;
-            }
-        } else if (c == '>') {
-            S->in_elem = false;
-            if (S->elem_overlong) {
-                S->bad_pending++;
-            } else {
-                S->elem_ready = true;
-            }
-        } else if (c == '<') {
-            S->bad_pending++; /* the element so far is broken: start again here */
-            S->elem_overlong = false;
-            S->elem_len = 0u;
-        } else if (S->elem_len < sizeof S->elem) {
-            S->elem[S->elem_len++] = c;
-        } else {
-            S->elem_overlong = true;
-        }
-    }
-}
 
 /* Take bytes out of the socket, up to and including the first '>' that
  * has arrived. Returns how many (> 0), 0 when none are waiting, -1 on an
@@ -204,7 +104,7 @@ static int take(pb_socketcand_t *S)
         errno = ECONNRESET;
         return -1;
     }
-    feed(S, buf, (size_t)n);
+    pb_socketcand_scan(&S->rx, buf, (size_t)n);
     return (int)n;
 }
 
@@ -214,83 +114,23 @@ static bool own_id(uint32_t id)
            id == PB_MSG_REJECTS_ID;
 }
 
-/* SECONDS.USECONDS: digits, one '.', digits. */
-static bool timestamp_ok(const tok_t *t)
-{
-    size_t i = 0u, before = 0u, after = 0u;
-    while (i < t->n && t->p[i] >= '0' && t->p[i] <= '9') {
-        ++i;
-        ++before;
-    }
-    if (i >= t->n || t->p[i] != '.') {
-        return false;
-    }
-    for (++i; i < t->n; ++i, ++after) {
-        if (t->p[i] < '0' || t->p[i] > '9') {
-            return false;
-        }
-    }
-    return before > 0u && after > 0u;
-}
-
-/* `< frame ID SECS.USECS HEXDATA >` into rx; false if it does not parse. */
-static bool parse_frame(const tok_t *tok, unsigned n, pb_link_rx_t *rx)
-{
-    uint32_t id = 0u;
-    bool extended;
-    size_t len = 0u;
-    uint8_t data[8];
-    if (n < 3u || n > 4u || tok[1].n < 1u || tok[1].n > 8u || !timestamp_ok(&tok[2])) {
-        return false;
-    }
-    for (size_t i = 0u; i < tok[1].n; ++i) {
-        const int v = hex_value(tok[1].p[i]);
-        if (v < 0) {
-            return false;
-        }
-        id = (id << 4) | (uint32_t)v;
-    }
-    extended = (tok[1].n == 8u);
-    if (id > (extended ? EFF_MASK : SFF_MASK)) {
-        return false;
-    }
-    if (n == 4u) {
-        if (tok[3].n % 2u != 0u || tok[3].n > 2u * sizeof data) {
-            return false;
-        }
-        len = tok[3].n / 2u;
-        for (size_t i = 0u; i < len; ++i) {
-            const int hi = hex_value(tok[3].p[2u * i]);
-            const int lo = hex_value(tok[3].p[2u * i + 1u]);
-            if (hi < 0 || lo < 0) {
-                return false;
-            }
-            data[i] = (uint8_t)((hi << 4) | lo);
-        }
-    }
-    if (!extended && own_id(id)) {
-        return true; /* what this firmware sends (another node, or an echo): not for us */
-    }
-    rx->got_msg = true;
-    rx->msg.can_id = extended ? 0u : id; /* no message of this firmware has an extended id */
-    rx->msg.len = (uint8_t)len;
-    memcpy(rx->msg.data, data, len);
-    return true;
-}
-
 /* A complete element from the server in rawmode. */
 static void handle_element(pb_socketcand_t *S, pb_link_rx_t *rx)
 {
-    tok_t tok[MAX_TOKENS];
-    const unsigned n = tokenize(S->elem, S->elem_len, tok);
-    S->elem_ready = false;
-    if (n == 1u && (tok_is(&tok[0], "ok") || tok_is(&tok[0], "echo") || tok_is(&tok[0], "hi"))) {
-        return; /* protocol chatter, not a frame */
-    }
-    if (n >= 1u && n <= MAX_TOKENS && tok_is(&tok[0], "frame") && parse_frame(tok, n, rx)) {
+    pb_socketcand_frame_t f;
+    const pb_socketcand_kind_t kind = pb_socketcand_element(S->rx.elem, S->rx.elem_len, &f);
+    S->rx.elem_ready = false;
+    if (kind == PB_SOCKETCAND_BAD) {
+        S->rx.bad_pending++;
         return;
     }
-    S->bad_pending++;
+    if (kind == PB_SOCKETCAND_CHATTER || (!f.extended && own_id(f.id))) {
+        return; /* protocol chatter, or what this firmware sends (another node, or an echo): not for us */
+    }
+    rx->got_msg = true;
+    rx->msg.can_id = f.extended ? 0u : f.id; /* no message of this firmware has an extended id */
+    rx->msg.len = f.len;
+    memcpy(rx->msg.data, f.data, f.len);
 }
 
 /* ---- send ------------------------------------------------------------------- */
@@ -334,35 +174,11 @@ static int queue_text(pb_socketcand_t *S, const char *text, size_t len)
     return 0;
 }
 
-/* `< send ID DLC B0 .. >`; returns its length. */
-static size_t format_send(char out[48], const pb_msg_t *msg)
-{
-    static const char hex[] = "0123456789ABCDEF";
-    const uint32_t id = msg->can_id & EFF_MASK;
-    unsigned len = msg->len;
-    int w;
-    size_t n;
-    if (len > 8u) {
-        len = 8u; /* the most a classic frame carries; the application never sends more */
-    }
-    w = (id > SFF_MASK) ? snprintf(out, 48, "< send %08X %u", (unsigned)id, len)
-                        : snprintf(out, 48, "< send %03X %u", (unsigned)id, len);
-    n = (w > 0) ? (size_t)w : 0u;
-    for (unsigned i = 0u; i < len; ++i) {
-        out[n++] = ' ';
-        out[n++] = hex[msg->data[i] >> 4];
-        out[n++] = hex[msg->data[i] & 0x0Fu];
-    }
-    out[n++] = ' ';
-    out[n++] = '>';
-    return n;
-}
-
 static int socketcand_send(pb_link_t *L, const pb_msg_t *msg)
 {
     pb_socketcand_t *S = (pb_socketcand_t *)L->ctx;
-    char text[48];
-    const size_t len = format_send(text, msg);
+    char text[PB_SOCKETCAND_SEND_MAX];
+    const size_t len = pb_socketcand_format_send(text, msg->can_id, msg->data, msg->len);
     const int64_t deadline = now_ms() + (S->tx_stalled ? 0 : PB_SOCKETCAND_SEND_WAIT_MS);
     int r;
 
@@ -395,11 +211,11 @@ static int socketcand_recv(pb_link_t *L, pb_link_rx_t *rx)
         return n;
     }
     rx->bytes = (size_t)n;
-    if (S->elem_ready) {
+    if (S->rx.elem_ready) {
         handle_element(S, rx);
     }
-    rx->bad_frames = S->bad_pending;
-    S->bad_pending = 0u;
+    rx->bad_frames = S->rx.bad_pending;
+    S->rx.bad_pending = 0u;
     return 1;
 }
 
@@ -458,20 +274,6 @@ static int split_host_port(const char *hp, char *host, size_t host_size, char po
     host[h_end - h] = '\0';
     memcpy(port, colon + 1, plen + 1u);
     return 0;
-}
-
-static bool channel_ok(const char *ch)
-{
-    const size_t n = strlen(ch);
-    if (n < 1u || n > PB_SOCKETCAND_CHANNEL_MAX) {
-        return false;
-    }
-    for (size_t i = 0u; i < n; ++i) {
-        if (ch[i] <= ' ' || ch[i] > '~' || ch[i] == '<' || ch[i] == '>') {
-            return false;
-        }
-    }
-    return true;
 }
 
 /* One address: a connected non-blocking socket, or -1 with *err set. */
@@ -547,15 +349,15 @@ static int connect_to(pb_socketcand_t *S, const char *host, const char *port)
     return 0;
 }
 
-/* The element S->elem, printable, at most SHOWN_MAX characters. */
+/* The element S->rx.elem, printable, at most SHOWN_MAX characters. */
 static const char *shown(const pb_socketcand_t *S, char out[SHOWN_MAX + 1])
 {
-    size_t n = S->elem_len;
+    size_t n = S->rx.elem_len;
     if (n > SHOWN_MAX) {
         n = SHOWN_MAX;
     }
     for (size_t i = 0u; i < n; ++i) {
-        const char c = S->elem[i];
+        const char c = S->rx.elem[i];
         out[i] = (c >= ' ' && c <= '~') ? c : '?';
     }
     out[n] = '\0';
@@ -589,16 +391,15 @@ static int expect(pb_socketcand_t *S, const char *word, const char *after, int64
             }
             continue;
         }
-        if (S->bad_pending > 0u || S->garbage) {
+        if (S->rx.bad_pending > 0u || S->rx.garbage) {
             fail(S, "%s: expected '< %s >' (%s), got text that is not a socketcand element", S->desc, word,
                  after);
             return -1;
         }
-        if (S->elem_ready) {
-            tok_t tok[MAX_TOKENS];
+        if (S->rx.elem_ready) {
             char text[SHOWN_MAX + 1];
-            S->elem_ready = false;
-            if (tokenize(S->elem, S->elem_len, tok) == 1u && tok_is(&tok[0], word)) {
+            S->rx.elem_ready = false;
+            if (pb_socketcand_is_word(S->rx.elem, S->rx.elem_len, word)) {
                 return 0;
             }
             fail(S, "%s: expected '< %s >' (%s), got '<%s>'", S->desc, word, after, shown(S, text));
@@ -642,7 +443,7 @@ int pb_socketcand_open(pb_socketcand_t *S, pb_link_t *L, const char *host_port, 
              host_port);
         return -1;
     }
-    if (!channel_ok(channel)) {
+    if (!pb_socketcand_channel_ok(channel)) {
         fail(S, "--can-channel '%.100s': expected 1..%d printable characters, no space, '<' or '>'", channel,
              PB_SOCKETCAND_CHANNEL_MAX);
         return -1;

@@ -1,0 +1,62 @@
+"""A user-space virtual CAN bus that speaks the socketcand protocol (rawmode).
+
+Where the kernel has no SocketCAN (``socket(AF_CAN)`` fails with errno 97, no
+``vcan``), :class:`CanHub` stands in for a ``socketcand`` daemon serving a
+``vcan`` bus: python-can's built-in ``socketcand`` interface connects to it
+unchanged, the host firmware's CAN driver connects as another client, and every
+frame one client sends reaches every *other* client on the same channel, in
+order, as on a bus. Each channel name is its own bus; a channel exists while
+somebody has it open.
+
+One idea per module:
+
+- :mod:`~hil.links.can_hub.protocol` -- the wire text (its docstring pins it):
+  element scanning, command parsing, frame formatting; pure.
+- :mod:`~hil.links.can_hub.client` -- one connection: the handshake state
+  machine (nobus, bcm, raw) and its byte buffers.
+- :mod:`~hil.links.can_hub.bus` -- delivery of each frame to the other
+  rawmode clients of its channel, and the frame counters.
+- :mod:`~hil.links.can_hub.server` -- :class:`CanHub`: the listening socket,
+  the serving thread, start and stop with bounded waits.
+- :mod:`~hil.links.can_hub.stats` -- :class:`HubStats`, :class:`ClientInfo`.
+- :mod:`~hil.links.can_hub.serve` -- the command line (``pipebot can-hub``,
+  ``python -m hil.links.can_hub``).
+
+Behaviour, and where it differs from a real socketcand
+------------------------------------------------------
+- Own frames are not echoed. Real socketcand opens one ``CAN_RAW`` socket per
+  client; SocketCAN's defaults (``CAN_RAW_LOOPBACK`` on,
+  ``CAN_RAW_RECV_OWN_MSGS`` off) deliver a frame to every other socket on the
+  interface but not back to the socket that sent it. The hub does the same.
+- All receivers see all frames of a channel in one global order (the order in
+  which the hub read them), as nodes on a real bus do.
+- Malformed commands are dropped and counted (:attr:`HubStats.errors`,
+  :attr:`HubStats.last_error`); nothing is sent back. socketcand answers an
+  unknown command with ``< error unknown command >``, but python-can's parser
+  takes every ``< error X ... >`` for an error frame, fails on
+  ``int("unknown", 16)`` and raises ``CanError`` from ``recv()``, so a reply
+  would break the client it was meant to inform. Syntax errors in ``send`` are
+  silently dropped by socketcand too.
+- Frames sent to a client in its first ``rawmode_grace`` seconds in rawmode
+  are held (in order) and delivered when the grace ends, or as soon as that
+  client sends anything. python-can's handshake reads the ``< ok >`` with a
+  single ``recv(256)`` and requires it to be exactly ``< ok >``: a frame that
+  arrives in the same read breaks its constructor. Real socketcand has that
+  race; the hub closes it. It costs at most ``rawmode_grace`` once, at start.
+- Bounded: at most ``max_clients`` connections (more are closed at once and
+  counted in :attr:`HubStats.rejected`); an incomplete command longer than
+  :data:`MAX_COMMAND` bytes is discarded and counted; a client that does not
+  read loses frames once ``out_limit`` bytes are queued for it (counted in
+  :attr:`HubStats.frames_dropped`, like a socket receive-queue overflow) and
+  never slows the bus down for the others.
+- Every accepted socket has ``TCP_NODELAY``. Clients should set it too
+  (python-can: ``can.Bus(interface="socketcand", ..., tcp_tune=True)``; C:
+  ``setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, ...)``).
+"""
+from hil.links.can_hub.protocol import CLASSIC_LENGTHS, FD_LENGTHS, MAX_CHANNEL_NAME, MAX_COMMAND
+from hil.links.can_hub.serve import add_arguments, main, run
+from hil.links.can_hub.server import CanHub
+from hil.links.can_hub.stats import ClientInfo, HubStats
+
+__all__ = ["CLASSIC_LENGTHS", "FD_LENGTHS", "MAX_CHANNEL_NAME", "MAX_COMMAND", "CanHub",
+           "ClientInfo", "HubStats", "add_arguments", "main", "run"]
