@@ -21,6 +21,7 @@ from designer.lqr import LqrResult, continuous_lqr, discrete_lqr
 from designer.model import RobotParams
 from designer.pid import PidCoefficients, discretize, velocity_loop_matrix
 from designer.sampled import lowest_stable_rate, lqr_loop, spectral_radius
+from designer.step_plan import plan as step_plan
 
 # Floats in design.json carry 10 significant digits and anything below
 # 1e-10 in magnitude is zero (every quantity here is a gain, pole or
@@ -149,7 +150,8 @@ def make_design(cfg: Config, discrete: bool = False) -> Design:
             "torque_limit_Nm": cfg["control"]["torque_limit_Nm"],
             "formulas": pid.formulas(), "method": "backward Euler",
         },
-        "fixed_point": fixed.as_dict(),
+        # the specialised step's widths and proofs (templates/pb_ctrl_step_design.c.j2)
+        "fixed_point": {**fixed.as_dict(), "specialised_step": step_plan(fixed).as_dict()},
         "quantization": quant,
     })
     doc["design_hash"] = design_hash(doc)

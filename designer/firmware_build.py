@@ -14,12 +14,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from designer.codegen import generate
 from designer.errors import UserError
 
 MAKE_TIMEOUT_S = 300.0
 CORTEX_M_TARGETS = ("cortex-m3", "cortex-m4")
 """Microcontroller targets: the firmware image (ELF) for QEMU mps2-an385 / mps2-an386."""
+CTRL_STEPS = ("design", "generic")
+"""The control step the application calls: specialised to the design (default) or generic (make CTRL=generic)."""
 ARM_CC = "arm-none-eabi-gcc"
 ARM_INSTALL = "apt-get install --no-install-recommends gcc-arm-none-eabi libnewlib-arm-none-eabi"
 _HASH_LINE = re.compile(r'#define PB_DESIGN_HASH "([0-9a-f]{64})"')
@@ -52,7 +53,8 @@ def generated_hash(gen_dir: Path) -> str | None:
 
 
 def build_firmware(doc: dict[str, Any], build_dir: str | Path = "build", cc: str = "gcc",
-                   targets: tuple[str, ...] = ("host", "sil"), target: str = "host") -> Artifacts:
+                   targets: tuple[str, ...] = ("host", "sil"), target: str = "host",
+                   ctrl: str = "design") -> Artifacts:
     """Regenerate ``build_dir/generated`` if it is not from ``doc``, then run make.
 
     ``target`` "host" (the default) builds ``targets`` with ``cc`` into
@@ -62,6 +64,12 @@ def build_firmware(doc: dict[str, Any], build_dir: str | Path = "build", cc: str
     ``cc`` and ``targets`` are then not used, and ``host_program`` and
     ``sil_library`` name where a host build would put them).
 
+    ``ctrl`` "design" (the default) makes the application call the step
+    specialised to the design, ``pb_ctrl_step_design_q``; "generic" builds
+    with ``CTRL=generic`` (the application calls ``pb_ctrl_step_q``) into
+    folders ending in ``-generic``. Both steps are in every build (the SIL
+    library exposes both).
+
     Raises
     ------
     UserError
@@ -70,17 +78,22 @@ def build_firmware(doc: dict[str, Any], build_dir: str | Path = "build", cc: str
     """
     if target != "host" and target not in CORTEX_M_TARGETS:
         raise UserError(f"--target {target}: choose one of host, {', '.join(CORTEX_M_TARGETS)}")
+    if ctrl not in CTRL_STEPS:
+        raise UserError(f"control step {ctrl!r}: choose one of {', '.join(CTRL_STEPS)}")
+    suffix, ctrl_args = ("-generic", ["CTRL=generic"]) if ctrl == "generic" else ("", [])
     build = Path(build_dir).resolve()
     gen = build / "generated"
     regenerated = generated_hash(gen) != doc["design_hash"]
     if regenerated:
+        from designer.codegen import generate  # jinja2 and the templates: only when rendering
+
         generate(doc, gen)
     if target in CORTEX_M_TARGETS:
-        return _build_cortex_m(build, gen, regenerated, target, cc)
+        return _build_cortex_m(build, gen, regenerated, target, cc, suffix, ctrl_args)
     if shutil.which(cc) is None:
         raise UserError(f"--cc {cc}: no such compiler on PATH; install it or choose gcc/clang")
-    out = build / f"fw-{Path(cc).name}"
-    _make(build, gen, out, [f"CC={cc}", *targets], f"with {cc}")
+    out = build / f"fw-{Path(cc).name}{suffix}"
+    _make(build, gen, out, [f"CC={cc}", *ctrl_args, *targets], f"with {cc}")
     return Artifacts(out / "pipebot-fw", out / "libpipebot_sil.so", gen, regenerated)
 
 
@@ -103,12 +116,13 @@ def _make(build: Path, gen: Path, out: Path, args: list[str], what: str) -> None
         raise UserError(f"the firmware build failed {what}: {tail}")
 
 
-def _build_cortex_m(build: Path, gen: Path, regenerated: bool, target: str, cc: str) -> Artifacts:
+def _build_cortex_m(build: Path, gen: Path, regenerated: bool, target: str, cc: str, suffix: str,
+                    ctrl_args: list[str]) -> Artifacts:
     """make cortex-m3|cortex-m4 (firmware/Makefile's cortex-m section)."""
     if shutil.which(ARM_CC) is None:
         raise UserError(f"--target {target} needs {ARM_CC}, which is not installed; `{ARM_INSTALL}`")
-    out = build / f"fw-{target}"
-    _make(build, gen, out, [target], f"for {target}")
-    host = build / f"fw-{Path(cc).name}"
+    out = build / f"fw-{target}{suffix}"
+    _make(build, gen, out, [*ctrl_args, target], f"for {target}")
+    host = build / f"fw-{Path(cc).name}{suffix}"
     return Artifacts(host / "pipebot-fw", host / "libpipebot_sil.so", gen, regenerated,
                      elf=out / f"pipebot-fw-{target}.elf")

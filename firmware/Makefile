@@ -2,9 +2,19 @@
 #
 #   make BUILD=../build            host program and SIL library
 #   make CC=clang CFLAGS="..."     any compiler; CFLAGS replaces the defaults
+#   make CTRL=generic              the application calls the generic step
 #
 # Inputs: this folder and $(GEN) (what `pipebot generate` wrote). Outputs go
 # to $(OUT) only; nothing is written into the source tree.
+#
+# The control step: every build compiles both the generic pb_ctrl_step_q
+# (core/pb_control.c, coefficients read at run time) and the step specialised
+# to the design, pb_ctrl_step_design_q ($(GEN)/pb_ctrl_step_design.c). The
+# application (core/pb_app.c) calls PB_CTRL_STEP, the specialised step by
+# default; CTRL=generic adds -DPB_CTRL_GENERIC, which makes it the generic one
+# (the default output folders then end in -generic, so the two never share
+# stale objects). The Cortex-M images count the instructions of whichever is
+# called.
 
 BUILD ?= ../build
 GEN ?= $(BUILD)/generated
@@ -12,16 +22,27 @@ GEN ?= $(BUILD)/generated
 ifeq ($(origin CC),default)
 CC := gcc
 endif
-OUT ?= $(BUILD)/fw-$(notdir $(CC))
+ifeq ($(CTRL),generic)
+CTRL_DEFS := -DPB_CTRL_GENERIC
+CTRL_STEP := pb_ctrl_step_q
+CTRL_SUFFIX := -generic
+else ifeq ($(CTRL),)
+CTRL_DEFS :=
+CTRL_STEP := pb_ctrl_step_design_q
+CTRL_SUFFIX :=
+else
+$(error CTRL=$(CTRL): leave it unset (the specialised step) or set CTRL=generic)
+endif
+OUT ?= $(BUILD)/fw-$(notdir $(CC))$(CTRL_SUFFIX)
 
 WARN := -std=c11 -Wall -Wextra -Wpedantic -Wconversion -Wshadow -Werror
 CFLAGS ?= $(WARN) -O2
 # The SIL library is position independent; the flags above still apply.
 PIC := -fPIC
-CPPFLAGS += -Icore -Icodec -I$(GEN)
+CPPFLAGS += -Icore -Icodec -I$(GEN) $(CTRL_DEFS)
 POSIX_DEFS := -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE
 
-CORE := core/pb_control.c core/pb_supervisor.c core/pb_app.c
+CORE := core/pb_control.c core/pb_supervisor.c core/pb_app.c $(GEN)/pb_ctrl_step_design.c
 CODEC := codec/pb_crc16.c codec/pb_cobs.c codec/pb_serial_frame.c $(GEN)/pb_messages.c
 HOST := $(wildcard ports/posix/*.c)
 SIL := ports/sil/pb_sil.c
@@ -51,11 +72,13 @@ clean:
 # Cortex-M3 (QEMU mps2-an385) and Cortex-M4 (mps2-an386, soft float: no FPU
 # code), with arm-none-eabi-gcc: the same core and codec sources as the host,
 # the port in ports/cortex-m. The output folder is $(OUT) when OUT is given,
-# else $(BUILD)/fw-cortex-mN; objects go to obj-cortex-mN/ inside it (kept
-# for the size report, benchmarks/size_report.py).
+# else $(BUILD)/fw-cortex-mN (fw-cortex-mN-generic with CTRL=generic); objects
+# go to obj-cortex-mN/ inside it (kept for the size report,
+# benchmarks/size_report.py).
 # No C library beyond what the code calls (memcpy, memset from newlib-nano),
-# libgcc for integer helpers; -Wl,--wrap=pb_ctrl_step_q routes the app's
-# calls through the port's instruction counter (ports/cortex-m/pb_cm_main.c).
+# libgcc for integer helpers; -Wl,--wrap=$(CTRL_STEP) (pb_ctrl_step_design_q,
+# or pb_ctrl_step_q with CTRL=generic) routes the app's calls through the
+# port's instruction counter (ports/cortex-m/pb_cm_main.c).
 # CM_CFLAGS, not CFLAGS, so a host CFLAGS (sanitizers) never reaches the ARM build.
 
 ARM_PREFIX ?= arm-none-eabi-
@@ -65,16 +88,17 @@ CM_COMMON := -ffunction-sections -fdata-sections
 CM_ARCH_cortex-m3 := -mcpu=cortex-m3 -mthumb -mfloat-abi=soft
 CM_ARCH_cortex-m4 := -mcpu=cortex-m4 -mthumb -mfloat-abi=soft
 CM_LD := ports/cortex-m/pb_cm.ld
-CM_LDFLAGS := -nostdlib -T $(CM_LD) -Wl,--gc-sections -Wl,--wrap=pb_ctrl_step_q -Wl,--no-warn-rwx-segments
+CM_LDFLAGS := -nostdlib -T $(CM_LD) -Wl,--gc-sections -Wl,--wrap=$(CTRL_STEP) -Wl,--no-warn-rwx-segments
 CM_LIBS := -lc_nano -lgcc
 CM_PORT := $(wildcard ports/cortex-m/*.c)
-CM_SRC := $(CORE) codec/pb_crc16.c codec/pb_cobs.c codec/pb_serial_frame.c $(CM_PORT)
+CM_SRC := $(filter-out $(GEN)/%,$(CORE)) codec/pb_crc16.c codec/pb_cobs.c codec/pb_serial_frame.c $(CM_PORT)
+CM_GEN := pb_messages pb_ctrl_step_design
 CM_HEADERS := $(wildcard core/*.h codec/*.h ports/cortex-m/*.h) $(GEN)/pb_design.h $(GEN)/pb_messages.h
-CM_CPPFLAGS := -Icore -Icodec -I$(GEN) -Iports/cortex-m
+CM_CPPFLAGS := -Icore -Icodec -I$(GEN) -Iports/cortex-m $(CTRL_DEFS)
 
 ifeq ($(origin OUT),file)
-CM_OUT_cortex-m3 := $(BUILD)/fw-cortex-m3
-CM_OUT_cortex-m4 := $(BUILD)/fw-cortex-m4
+CM_OUT_cortex-m3 := $(BUILD)/fw-cortex-m3$(CTRL_SUFFIX)
+CM_OUT_cortex-m4 := $(BUILD)/fw-cortex-m4$(CTRL_SUFFIX)
 else
 CM_OUT_cortex-m3 := $(OUT)
 CM_OUT_cortex-m4 := $(OUT)
@@ -82,13 +106,13 @@ endif
 
 # $(1): cortex-m3 or cortex-m4
 define CM_TARGET
-CM_OBJ_$(1) := $$(patsubst %.c,$$(CM_OUT_$(1))/obj-$(1)/%.o,$$(CM_SRC)) $$(CM_OUT_$(1))/obj-$(1)/gen/pb_messages.o
+CM_OBJ_$(1) := $$(patsubst %.c,$$(CM_OUT_$(1))/obj-$(1)/%.o,$$(CM_SRC)) $$(CM_GEN:%=$$(CM_OUT_$(1))/obj-$(1)/gen/%.o)
 
 $$(CM_OUT_$(1))/obj-$(1)/%.o: %.c $$(CM_HEADERS)
 	@mkdir -p $$(@D)
 	$$(ARM_CC) $$(CM_CPPFLAGS) $$(CM_CFLAGS) $$(CM_ARCH_$(1)) $$(CM_COMMON) -c -o $$@ $$<
 
-$$(CM_OUT_$(1))/obj-$(1)/gen/pb_messages.o: $$(GEN)/pb_messages.c $$(CM_HEADERS)
+$$(CM_OUT_$(1))/obj-$(1)/gen/%.o: $$(GEN)/%.c $$(CM_HEADERS)
 	@mkdir -p $$(@D)
 	$$(ARM_CC) $$(CM_CPPFLAGS) $$(CM_CFLAGS) $$(CM_ARCH_$(1)) $$(CM_COMMON) -c -o $$@ $$<
 
@@ -107,3 +131,71 @@ $(eval $(call CM_TARGET,cortex-m4))
 cortex-m: cortex-m3 cortex-m4
 clean-cortex-m:
 	rm -rf $(CM_OUT_cortex-m3) $(CM_OUT_cortex-m4)
+
+# ---- cortex-m self-test: both control steps, bit-exact, on the target --------
+#
+#   make cortex-m3-selftest cortex-m4-selftest BUILD=../build
+#       -> $(ST_OUT_cortex-mN)/pipebot-selftest-cortex-mN.elf (+ .map)
+#   make -s cortex-m3-flags | cortex-m4-flags
+#       -> the compile flags of the images above, one line
+#   make -s cortex-m-ldflags
+#       -> their link flags (linker script as an absolute path), then on a
+#          second line the libraries: for Cortex-M builds outside this
+#          folder (benchmarks/cmsis_dsp) to use exactly
+#
+# Not the product: the generic step (core/pb_control.c) and the step
+# specialised to the design ($(GEN)/pb_ctrl_step_design.c) side by side,
+# driven by ports/cortex-m-selftest (inputs generated on the target from a
+# seed, CRC-32 digests and mismatches reported on UART0), on the product
+# port's start-up code, linker script, UART and SysTick. Same compiler and
+# flags as the product image, no --wrap (nothing to count through). The
+# output folder is $(OUT) when OUT is given, else $(BUILD)/selftest-cortex-mN.
+# tests/test_cortex_m_selftest.py runs it in QEMU.
+
+ST_DIR := ports/cortex-m-selftest
+ST_SRC := core/pb_control.c $(wildcard $(ST_DIR)/*.c) ports/cortex-m/pb_cm_startup.c \
+	ports/cortex-m/pb_cm_uart.c ports/cortex-m/pb_cm_time.c
+ST_GEN_SRC := $(GEN)/pb_ctrl_step_design.c
+ST_HEADERS := $(wildcard core/*.h ports/cortex-m/*.h $(ST_DIR)/*.h) $(GEN)/pb_design.h
+ST_CPPFLAGS := -Icore -I$(GEN) -Iports/cortex-m -I$(ST_DIR)
+ST_LDFLAGS := -nostdlib -T $(CM_LD) -Wl,--gc-sections -Wl,--no-warn-rwx-segments
+
+ifeq ($(origin OUT),file)
+ST_OUT_cortex-m3 := $(BUILD)/selftest-cortex-m3
+ST_OUT_cortex-m4 := $(BUILD)/selftest-cortex-m4
+else
+ST_OUT_cortex-m3 := $(OUT)
+ST_OUT_cortex-m4 := $(OUT)
+endif
+
+# $(1): cortex-m3 or cortex-m4
+define ST_TARGET
+ST_OBJ_$(1) := $$(patsubst %.c,$$(ST_OUT_$(1))/obj-selftest-$(1)/%.o,$$(ST_SRC)) \
+	$$(ST_OUT_$(1))/obj-selftest-$(1)/gen/pb_ctrl_step_design.o
+
+$$(ST_OUT_$(1))/obj-selftest-$(1)/%.o: %.c $$(ST_HEADERS)
+	@mkdir -p $$(@D)
+	$$(ARM_CC) $$(ST_CPPFLAGS) $$(CM_CFLAGS) $$(CM_ARCH_$(1)) $$(CM_COMMON) -c -o $$@ $$<
+
+$$(ST_OUT_$(1))/obj-selftest-$(1)/gen/pb_ctrl_step_design.o: $$(ST_GEN_SRC) $$(ST_HEADERS)
+	@mkdir -p $$(@D)
+	$$(ARM_CC) $$(ST_CPPFLAGS) $$(CM_CFLAGS) $$(CM_ARCH_$(1)) $$(CM_COMMON) -c -o $$@ $$<
+
+$$(ST_OUT_$(1))/pipebot-selftest-$(1).elf: $$(ST_OBJ_$(1)) $$(CM_LD)
+	$$(ARM_CC) $$(CM_CFLAGS) $$(CM_ARCH_$(1)) $$(ST_LDFLAGS) \
+		-Wl,-Map=$$(ST_OUT_$(1))/pipebot-selftest-$(1).map -o $$@ $$(ST_OBJ_$(1)) $$(CM_LIBS)
+
+.PHONY: $(1)-selftest $(1)-flags
+$(1)-selftest: $$(ST_OUT_$(1))/pipebot-selftest-$(1).elf
+$(1)-flags:
+	@echo $$(CM_CFLAGS) $$(CM_ARCH_$(1)) $$(CM_COMMON)
+endef
+
+$(eval $(call ST_TARGET,cortex-m3))
+$(eval $(call ST_TARGET,cortex-m4))
+
+.PHONY: cortex-m-selftest cortex-m-ldflags
+cortex-m-selftest: cortex-m3-selftest cortex-m4-selftest
+cortex-m-ldflags:
+	@echo $(subst $(CM_LD),$(abspath $(CM_LD)),$(ST_LDFLAGS))
+	@echo $(CM_LIBS)

@@ -44,7 +44,9 @@ def cc(request) -> str:
 
 
 def _build(gen: Path, out: Path, cc: str, sources=None, extra=()) -> Path:
-    return ctools.compile_c([PROGRAM, *(sources or APP_SOURCES), gen / "pb_messages.c"], out, cc=cc,
+    # pb_app.c calls PB_CTRL_STEP, the step specialised to the design (generated beside pb_messages.c)
+    generated = [gen / "pb_messages.c", gen / "pb_ctrl_step_design.c"]
+    return ctools.compile_c([PROGRAM, *(sources or APP_SOURCES), *generated], out, cc=cc,
                             include_dirs=(CORE, gen, ctools.TESTS_C), extra_flags=extra)
 
 

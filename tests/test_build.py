@@ -80,3 +80,25 @@ def test_core_and_codec_have_no_floating_point():
             code = "\n".join(line.split("//")[0] for line in path.read_text().splitlines())
             for word in ("float ", "double ", "float)", "double)"):
                 assert word not in code, f"{path.name}: {word!r}"
+
+
+def test_ctrl_generic_builds_the_generic_step_into_folders_of_its_own(paper_design, tmp_path):
+    """Default: the application calls pb_ctrl_step_design_q; CTRL=generic (ctrl="generic") pb_ctrl_step_q."""
+    from designer.errors import UserError
+    from hil.links.sil_library import load_library
+
+    default = build_firmware(paper_design.doc, tmp_path, "gcc", targets=("sil",))
+    generic = build_firmware(paper_design.doc, tmp_path, "gcc", targets=("sil",), ctrl="generic")
+    assert default.sil_library.parent.name == "fw-gcc" and generic.sil_library.parent.name == "fw-gcc-generic"
+    for art in (default, generic):  # both steps are in every build
+        lib = load_library(art.sil_library)
+        assert lib.pb_sil_design_hash32() == int(paper_design.hash[:8], 16)
+    base = ["make", "-n", "-B", "-C", str(firmware_dir()), f"BUILD={tmp_path}", f"GEN={default.generated}", "sil"]
+    plain = subprocess.run(base, capture_output=True, text=True, timeout=60, check=True).stdout
+    with_generic = subprocess.run([*base, "CTRL=generic"], capture_output=True, text=True, timeout=60, check=True).stdout
+    assert "-DPB_CTRL_GENERIC" not in plain and "-DPB_CTRL_GENERIC" in with_generic
+    assert "pb_ctrl_step_design.c" in plain and "pb_ctrl_step_design.c" in with_generic
+    bad = subprocess.run([*base, "CTRL=fast"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode != 0 and "CTRL=fast: leave it unset" in bad.stderr
+    with pytest.raises(UserError, match="control step 'fast': choose one of design, generic"):
+        build_firmware(paper_design.doc, tmp_path, "gcc", ctrl="fast")

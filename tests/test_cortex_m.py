@@ -6,7 +6,8 @@ build --target`` runs) and checked without running them: the strict flags
 and -Werror, the same core and codec sources as the host, no floating point,
 no heap, nothing from the C library but memcpy/memset, the integer helpers
 from libgcc listed, the sizes within budget, and the application's call of
-the control step routed through the port's instruction counter.
+the selected control step (pb_ctrl_step_design_q; pb_ctrl_step_q with
+CTRL=generic) routed through the port's instruction counter.
 Running them is tests/test_pil.py. Skipped, saying why, without
 arm-none-eabi-gcc.
 """
@@ -28,6 +29,8 @@ from designer.errors import UserError
 TARGETS = ("cortex-m3", "cortex-m4")
 FIRMWARE = ctools.REPO / "firmware"
 TOOL_TIMEOUT_S = 60.0
+STEP = "pb_ctrl_step_design_q"  # the step the application calls (pb_control.h PB_CTRL_STEP)
+GENERIC_STEP = "pb_ctrl_step_q"
 
 # Soft-float helpers of the ARM run-time ABI and of libgcc, and libm.
 SOFT_FLOAT = re.compile(r"^__aeabi_(?:[fd][a-z0-9_]+|u?[il]2[fd])$|^__\w*(?:sf|df|tf)\w*$"
@@ -110,11 +113,18 @@ def test_the_image_builds_with_the_strict_flags_from_the_host_sources(images, ta
             assert f" {flag} " in f" {ln} ", f"{flag} missing: {ln}"
     # the same core and codec files as the host program, only the port differs
     for src in ("core/pb_control.c", "core/pb_supervisor.c", "core/pb_app.c", "codec/pb_crc16.c",
-                "codec/pb_cobs.c", "codec/pb_serial_frame.c", f"{art.generated}/pb_messages.c"):
+                "codec/pb_cobs.c", "codec/pb_serial_frame.c", f"{art.generated}/pb_messages.c",
+                f"{art.generated}/pb_ctrl_step_design.c"):
         assert src in sources, (src, sorted(sources))
     assert not any("ports/posix" in s for s in sources)
+    assert not any("-DPB_CTRL_GENERIC" in ln for ln in compiles)
     link = [ln for ln in lines.splitlines() if "arm-none-eabi-gcc" in ln and " -o " in ln and ".elf" in ln]
-    assert len(link) == 1 and "-nostdlib" in link[0] and "-Wl,--wrap=pb_ctrl_step_q" in link[0], link
+    assert len(link) == 1 and "-nostdlib" in link[0] and f"-Wl,--wrap={STEP} " in f"{link[0]} ", link
+    # CTRL=generic: the generic step, counted the same way, in folders of its own
+    generic = subprocess.run([*cmd, "CTRL=generic"], capture_output=True, text=True, check=True,
+                             timeout=TOOL_TIMEOUT_S).stdout.splitlines()
+    assert all("-DPB_CTRL_GENERIC" in ln for ln in generic if "arm-none-eabi-gcc" in ln and " -c " in ln)
+    assert any(f"-Wl,--wrap={GENERIC_STEP} " in f"{ln} " for ln in generic if ".elf" in ln and " -o " in ln)
 
 
 @pytest.mark.parametrize("target", TARGETS)
@@ -150,7 +160,11 @@ def test_sizes_are_within_budget(images, target):
     assert s.over_budget() == [], s.over_budget()
     assert s.flash <= 16 * 1024 and s.ram <= 4 * 1024 and s.core_flash <= 2 * 1024
     assert s.sections[".stack"] == 1024
-    assert s.linked["core/pb_control.o"][0] == s.objects["core/pb_control.o"][0]  # all of it is used
+    step = "gen/pb_ctrl_step_design.o"
+    assert s.linked[step][0] == s.objects[step][0] <= 2 * 1024  # all of the specialised step is used
+    # the generic step is not called, so not linked: pb_control.o keeps only init and reset
+    assert s.linked["core/pb_control.o"][0] < s.objects["core/pb_control.o"][0]
+    assert GENERIC_STEP not in _symbols(images[target].elf)
     print(f"{target}: flash {s.flash} B, RAM {s.ram} B (stack {s.sections['.stack']}), core {s.core_flash} B")
 
 
@@ -163,11 +177,11 @@ def test_the_app_reaches_the_step_only_through_the_instruction_counter(images, t
         m = re.match(r"^[0-9a-f]+ <(\w+)>:$", line)
         if m and not m.group(1).startswith("pb_cm_cvr_read_"):  # those label instructions inside the wrapper
             func = m.group(1)
-        elif re.search(r"\tbl?\t[0-9a-f]+ <pb_ctrl_step_q>", line):
+        elif re.search(rf"\tbl?\t[0-9a-f]+ <(?:{STEP}|{GENERIC_STEP})>", line):
             callers_of_step.add(func)
-        elif re.search(r"\tbl?\t[0-9a-f]+ <__wrap_pb_ctrl_step_q>", line):
+        elif re.search(rf"\tbl?\t[0-9a-f]+ <__wrap_{STEP}>", line):
             callers_of_wrap.add(func)
-    assert callers_of_step == {"__wrap_pb_ctrl_step_q"}, callers_of_step
+    assert callers_of_step == {f"__wrap_{STEP}"}, callers_of_step
     assert callers_of_wrap and all(not f.startswith("pb_cm") for f in callers_of_wrap), callers_of_wrap
     syms = set(_symbols(images[target].elf))
     assert {"pb_cm_cvr_read_before", "pb_cm_cvr_read_after"} <= syms

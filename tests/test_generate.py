@@ -9,6 +9,7 @@ import cantools
 import pytest
 
 import ctools
+import variants
 from pipebot import cli
 from designer.codegen import OUTPUTS, render
 from designer.codegen import generate
@@ -58,6 +59,62 @@ def test_generated_header_carries_every_coefficient(paper_design, tmp_path):
         for j in range(4):
             assert f"#define PB_LQR_G{i}{j}" in text and f"({fx.lqr[i][j]})" in text
     assert f"PB_DESIGN_HASH32 0x{paper_design.hash[:8].upper()}u" in text
+
+
+def _code(text: str) -> str:
+    """C text without its comments."""
+    import re
+
+    return re.sub(r"/\*.*?\*/", "", text, flags=re.S)
+
+
+@pytest.mark.parametrize("name", list(variants.VARIANTS))
+def test_the_specialised_step_writes_its_proof_and_drops_its_zero_gains(name):
+    d = variants.design(name)
+    text = render(d.doc)["pb_ctrl_step_design.c"]
+    head, code = text.split("*/", 1)[0], _code(text)
+    step = d.doc["fixed_point"]["specialised_step"]
+    for q_name, q in step["intermediates"].items():  # one table row per intermediate: name, bound, width
+        row = [ln for ln in head.splitlines() if ln.split()[1:2] == [q_name]]
+        assert len(row) == 1 and str(q["bound"]) in row[0] and f"int{q['bits']}" in row[0], q_name
+    fx = d.fixed
+    for i in range(3):
+        for j in range(4):
+            assert (f"PB_LQR_G{i}{j}" in code) == (fx.lqr[i][j] != 0), (i, j)
+    for k in ("pv", "pw", "iv", "iw", "dv", "dw"):
+        assert (f"PB_PID_{k.upper()}" in code) == (fx.pid[k] != 0), k
+    assert ("PB_PID_D_LIMIT" in code) == step["clamps"]["derivative"]["acts"]
+    assert ("word_q(" in code) == (fx.formats["phi"].word_bits < 16)
+    assert "S->c" not in code and "->c." not in code  # constants from pb_design.h, not the instance
+    assert "void pb_ctrl_step_design_q(pb_ctrl_q_t *S, const int16_t x[PB_STATES], const int16_t omega[PB_WHEELS],\n" \
+           "                           int16_t v_ref, int16_t tau[PB_WHEELS])\n{" in text
+
+
+@pytest.mark.parametrize("cc", ctools.COMPILERS)
+def test_the_specialised_step_of_every_variant_compiles_warning_free(cc, tmp_path):
+    import shutil
+
+    if shutil.which(cc) is None:
+        pytest.skip(f"{cc} is not installed")
+    for name in variants.VARIANTS:
+        out = tmp_path / name
+        generate(variants.design(name).doc, out)
+        ctools.compile_c([out / "pb_ctrl_step_design.c"], out / "step.o", cc=cc,
+                         include_dirs=(ctools.REPO / "firmware" / "core", out), extra_flags=("-c",))
+
+
+def test_a_design_without_the_step_plan_or_with_another_one_is_one_clear_line(paper_design, tmp_path):
+    doc = json.loads(json.dumps(paper_design.doc))
+    del doc["fixed_point"]["specialised_step"]
+    with pytest.raises(UserError, match=r"no fixed_point.specialised_step .*rerun `pipebot design`") as err:
+        generate(doc, tmp_path)
+    assert "\n" not in str(err.value)
+    # a plan that is not what this pipebot derives (another version's): a step built from it could be wrong
+    doc = json.loads(json.dumps(paper_design.doc))
+    doc["fixed_point"]["specialised_step"]["intermediates"]["w1.L"]["bits"] = 32
+    with pytest.raises(UserError, match=r"not this pipebot's plan .*rerun `pipebot design`"):
+        generate(doc, tmp_path)
+    assert not (tmp_path / "pb_ctrl_step_design.c").exists()
 
 
 @pytest.fixture(scope="module")

@@ -215,7 +215,9 @@ def test_pil_torques_equal_sil_bit_for_bit(paper_design, art, name, tmp_path):
     assert pil.outcome.error is None
     assert torques(tmp_path / "pil") == torques(tmp_path / "sil") and len(torques(tmp_path / "sil")) == 2000
     ins = pil.timing["instructions_per_step"]
-    assert ins["steps"] == 2000 and 300 < ins["min"] <= ins["median"] <= ins["max"] < 2000
+    # Issue 8's aim, counted exactly (QEMU -icount), not timed: the step
+    # specialised to the design costs at most 300 instructions on the M3.
+    assert ins["steps"] == 2000 and 100 < ins["min"] <= ins["median"] <= ins["max"] <= 300
 
 
 def test_realtime_over_can_runs_on_the_firmware_clock(paper_design, art, short_scenario, tmp_path):

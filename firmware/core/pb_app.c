@@ -144,7 +144,7 @@ static void period(pb_app_t *S, uint16_t k, pb_outbox_t *out)
         state_changed(S);
     }
     if (pb_sup_state(&S->sup) == PB_SUP_RUN) {
-        pb_ctrl_step_q(&S->ctrl, S->x, S->omega, S->v_ref, S->tau);
+        PB_CTRL_STEP(&S->ctrl, S->x, S->omega, S->v_ref, S->tau); /* pb_control.h: specialised or generic */
     } else {
         memset(S->tau, 0, sizeof S->tau);
     }

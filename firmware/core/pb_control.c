@@ -1,5 +1,12 @@
 /*
  * pb_control.c - the control step; scaling and overflow behaviour in pb_control.h.
+ *
+ * This is the generic step: coefficients read from the instance, 64-bit sums,
+ * overflow-free for any coefficient of its types. The firmware calls the step
+ * specialised to its design by default (pb_ctrl_step_design_q, generated from
+ * templates/pb_ctrl_step_design.c.j2; PB_CTRL_STEP in pb_control.h); this one
+ * is the reference it is tested against and serves coefficients loaded at
+ * run time.
  */
 #include "pb_control.h"
 

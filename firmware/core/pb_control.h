@@ -4,8 +4,10 @@
  * The stabilizer of Section 4.1.2 (u = -K x_s, eq. 6) and the three wheel
  * PIDs of Section 4.1.3 (error e = V_d - R w_i in m/s, eq. 16), summed per
  * wheel ("combined", Section 4) and saturated. designer/bittrue.py is the
- * exact model of pb_ctrl_step_q(); designer/fixedpoint.py chooses the
- * coefficients and proves the ranges.
+ * exact model of pb_ctrl_step_q() and of pb_ctrl_step_design_q(), the same
+ * step specialised to one design (generated, below); designer/fixedpoint.py
+ * chooses the coefficients and proves the ranges, designer/step_plan.py the
+ * widths of the specialised step.
  *
  * Formats. Inputs are raw signal words (int16_t) in their own Q formats; every
  * coefficient G is round(real * 2^(f_a - f_in)), so a product G * input is
@@ -93,5 +95,42 @@ void pb_ctrl_reset_q(pb_ctrl_q_t *S);
  */
 void pb_ctrl_step_q(pb_ctrl_q_t *S, const int16_t x[PB_STATES], const int16_t omega[PB_WHEELS],
                     int16_t v_ref, int16_t tau[PB_WHEELS]);
+
+/**
+ * One control step specialised to the built-in design (generated: `pipebot
+ * generate` renders it into build/generated/pb_ctrl_step_design.c from
+ * templates/pb_ctrl_step_design.c.j2).
+ *
+ * The same arithmetic, bit for bit, as pb_ctrl_step_q() with the
+ * coefficients of pb_design.h (PB_CTRL_COEFFS_INIT), on the same instance
+ * memory: S->w, S->primed and S->flags are read and written as there, S->c
+ * is not read, so an instance initialised with pb_ctrl_init_q() can be
+ * stepped by either. Gains, shifts, rounding constants and limits are
+ * compile-time constants, zero gains are dropped, and every intermediate is
+ * int32 where the designer proves it fits (designer/step_plan.py; the proof
+ * of each intermediate is in the generated file's header comment and in
+ * design.json, fixed_point.specialised_step), else int64.
+ *
+ * Scaling and overflow behaviour: no overflow for inputs inside their signal
+ * words (an int16 argument is saturated to its word first when the design's
+ * words are narrower) and a state reachable from pb_ctrl_reset_q();
+ * outputs, flags and state as pb_ctrl_step_q().
+ *
+ * @param S, x, omega, v_ref, tau  as pb_ctrl_step_q()
+ */
+void pb_ctrl_step_design_q(pb_ctrl_q_t *S, const int16_t x[PB_STATES], const int16_t omega[PB_WHEELS],
+                           int16_t v_ref, int16_t tau[PB_WHEELS]);
+
+/*
+ * The step the application calls (pb_app.c): the specialised one by
+ * default, the generic pb_ctrl_step_q() when PB_CTRL_GENERIC is defined
+ * (`make CTRL=generic`). Both are always built; the generic one stays the
+ * reference and serves coefficients loaded at run time.
+ */
+#ifdef PB_CTRL_GENERIC
+#define PB_CTRL_STEP pb_ctrl_step_q
+#else
+#define PB_CTRL_STEP pb_ctrl_step_design_q
+#endif
 
 #endif /* PB_CONTROL_H */

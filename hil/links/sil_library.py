@@ -1,7 +1,8 @@
 """The firmware's SIL library (firmware/ports/sil) through ctypes.
 
-:class:`SilController` steps the bare control core, for bit-exact checks
-against designer/bittrue.py; :class:`SilApp` feeds wire messages to the
+:class:`SilController` steps the bare control core (the generic step or the
+one specialised to the library's design), for bit-exact checks against
+designer/bittrue.py; :class:`SilApp` feeds wire messages to the
 firmware application (supervisor + codec + core), as the host program does.
 """
 from __future__ import annotations
@@ -54,6 +55,7 @@ def load_library(path: str | Path) -> ctypes.CDLL:
         "pb_sil_ctrl_init": (None, [ctypes.c_void_p]),
         "pb_sil_ctrl_init_coeffs": (None, [ctypes.c_void_p, ctypes.POINTER(Coeffs)]),
         "pb_sil_ctrl_step": (None, [ctypes.c_void_p, i16p, i16p, ctypes.c_int16, i16p]),
+        "pb_sil_ctrl_step_design": (None, [ctypes.c_void_p, i16p, i16p, ctypes.c_int16, i16p]),
         "pb_sil_ctrl_set_wheel": (None, [ctypes.c_void_p, ctypes.c_uint, ctypes.c_int32, ctypes.c_int32,
                                          ctypes.c_int16, ctypes.c_int16, ctypes.c_int8]),
         "pb_sil_ctrl_get_wheel": (None, [ctypes.c_void_p, ctypes.c_uint, i32p, i32p, i16p, i16p,
@@ -75,6 +77,10 @@ def load_library(path: str | Path) -> ctypes.CDLL:
     return lib
 
 
+STEPS = ("generic", "design")
+"""The two control steps: ``pb_ctrl_step_q`` and ``pb_ctrl_step_design_q``."""
+
+
 class SilController:
     """One controller instance inside the SIL library.
 
@@ -84,9 +90,18 @@ class SilController:
         From :func:`load_library`.
     coeffs : Coeffs, optional
         Coefficients of another design; default the library's own.
+    step : {"generic", "design"}
+        Which step :meth:`step` calls: the generic ``pb_ctrl_step_q`` (the
+        default) or ``pb_ctrl_step_design_q``, specialised to the library's
+        own design (so not with ``coeffs``).
     """
 
-    def __init__(self, lib: ctypes.CDLL, coeffs: Coeffs | None = None) -> None:
+    def __init__(self, lib: ctypes.CDLL, coeffs: Coeffs | None = None, step: str = "generic") -> None:
+        if step not in STEPS:
+            raise ValueError(f"step {step!r}: choose one of {', '.join(STEPS)}")
+        if step == "design" and coeffs is not None:
+            raise ValueError("the design step has the library's own coefficients built in: no coeffs with it")
+        self._step = lib.pb_sil_ctrl_step_design if step == "design" else lib.pb_sil_ctrl_step
         self._lib = lib
         self._mem = ctypes.create_string_buffer(lib.pb_sil_ctrl_size())
         if coeffs is None:
@@ -99,10 +114,10 @@ class SilController:
         self._tau = (ctypes.c_int16 * 3)()
 
     def step(self, x: Sequence[int], omega: Sequence[int], v_ref: int) -> list[int]:
-        """One ``pb_ctrl_step_q``; returns the raw torques."""
+        """One control step (the one chosen at construction); returns the raw torques."""
         self._x[:] = list(x)
         self._w[:] = list(omega)
-        self._lib.pb_sil_ctrl_step(self._mem, self._x, self._w, v_ref, self._tau)
+        self._step(self._mem, self._x, self._w, v_ref, self._tau)
         return list(self._tau)
 
     def set_wheel(self, i: int, integ: int, deriv: int, omega_prev: int, v_ref_prev: int, sat_prev: int) -> None:

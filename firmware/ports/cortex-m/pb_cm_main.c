@@ -31,14 +31,15 @@
  * compiled otherwise), or the MODE of a PIL_HELLO (pb_cm_pil.h), which
  * starts a new session.
  *
- * Instructions per control step: calls from pb_app.c to pb_ctrl_step_q are
- * redirected by the linker (-Wl,--wrap=pb_ctrl_step_q) to
- * __wrap_pb_ctrl_step_q below, which reads SYST_CVR before and after the
- * real call with interrupts masked and sends the difference as PIL_CYCLES
- * right before that period's TORQUE. pb_control.c and pb_app.c are not
- * touched. The two reads are the instructions at the global labels
- * pb_cm_cvr_read_before and pb_cm_cvr_read_after (tests/test_pil.py finds
- * them in an instruction trace).
+ * Instructions per control step: calls from pb_app.c to the selected step
+ * PB_CTRL_STEP (pb_control.h: pb_ctrl_step_design_q, or pb_ctrl_step_q with
+ * PB_CTRL_GENERIC) are redirected by the linker (-Wl,--wrap=<that name>, the
+ * Makefile's CTRL_STEP) to __wrap_<that name> below, which reads SYST_CVR
+ * before and after the real call with interrupts masked and sends the
+ * difference as PIL_CYCLES right before that period's TORQUE. The core and
+ * pb_app.c are not touched. The two reads are the instructions at the global
+ * labels pb_cm_cvr_read_before and pb_cm_cvr_read_after (tests/test_pil.py
+ * finds them in an instruction trace).
  *
  * Idle: WFI until the next received byte or SysTick interrupt.
  */
@@ -101,10 +102,16 @@ static bool step_measured;
 
 /* ---- instructions per control step ---------------------------------------- */
 
-void __real_pb_ctrl_step_q(pb_ctrl_q_t *S, const int16_t x[PB_STATES], const int16_t omega[PB_WHEELS],
-                           int16_t v_ref, int16_t tau[PB_WHEELS]);
-void __wrap_pb_ctrl_step_q(pb_ctrl_q_t *S, const int16_t x[PB_STATES], const int16_t omega[PB_WHEELS],
-                           int16_t v_ref, int16_t tau[PB_WHEELS]);
+/* __wrap_ and __real_ of the selected step's name (the linker's --wrap convention). */
+#define PB_CM_PASTE(a, b) a##b
+#define PB_CM_JOIN(a, b) PB_CM_PASTE(a, b)
+#define PB_CM_WRAP_STEP PB_CM_JOIN(__wrap_, PB_CTRL_STEP)
+#define PB_CM_REAL_STEP PB_CM_JOIN(__real_, PB_CTRL_STEP)
+
+void PB_CM_REAL_STEP(pb_ctrl_q_t *S, const int16_t x[PB_STATES], const int16_t omega[PB_WHEELS], int16_t v_ref,
+                     int16_t tau[PB_WHEELS]);
+void PB_CM_WRAP_STEP(pb_ctrl_q_t *S, const int16_t x[PB_STATES], const int16_t omega[PB_WHEELS], int16_t v_ref,
+                     int16_t tau[PB_WHEELS]);
 
 /* One instance each (a second copy would not assemble: the labels are global). */
 static inline uint32_t cvr_read_before(void)
@@ -131,12 +138,12 @@ static inline uint32_t cvr_read_after(void)
     return v;
 }
 
-void __wrap_pb_ctrl_step_q(pb_ctrl_q_t *S, const int16_t x[PB_STATES], const int16_t omega[PB_WHEELS],
-                           int16_t v_ref, int16_t tau[PB_WHEELS])
+void PB_CM_WRAP_STEP(pb_ctrl_q_t *S, const int16_t x[PB_STATES], const int16_t omega[PB_WHEELS], int16_t v_ref,
+                     int16_t tau[PB_WHEELS])
 {
     const uint32_t primask = pb_cm_irq_save();
     const uint32_t before = cvr_read_before();
-    __real_pb_ctrl_step_q(S, x, omega, v_ref, tau);
+    PB_CM_REAL_STEP(S, x, omega, v_ref, tau);
     const uint32_t after = cvr_read_after();
     pb_cm_irq_restore(primask);
     /* SYST_CVR counts down from PB_CM_SYSTICK_RELOAD to 0 and reloads: the

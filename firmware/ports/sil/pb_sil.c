@@ -40,6 +40,12 @@ void pb_sil_ctrl_step(void *ctrl, const int16_t x[4], const int16_t omega[3], in
     pb_ctrl_step_q((pb_ctrl_q_t *)ctrl, x, omega, v_ref, tau);
 }
 
+void pb_sil_ctrl_step_design(void *ctrl, const int16_t x[4], const int16_t omega[3], int16_t v_ref,
+                             int16_t tau[3])
+{
+    pb_ctrl_step_design_q((pb_ctrl_q_t *)ctrl, x, omega, v_ref, tau);
+}
+
 void pb_sil_ctrl_set_wheel(void *ctrl, unsigned i, int32_t integ, int32_t deriv, int16_t omega_prev,
                            int16_t v_ref_prev, int8_t sat_prev)
 {

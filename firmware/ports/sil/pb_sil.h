@@ -6,8 +6,10 @@
  * size the library reports, so several instances can run side by side.
  *
  * Two levels:
- *   - controller: pb_sil_ctrl_* wrap pb_ctrl_step_q and expose its state, for
- *     the bit-exact comparison with designer/bittrue.py;
+ *   - controller: pb_sil_ctrl_* wrap the two control steps, the generic
+ *     pb_ctrl_step_q and pb_ctrl_step_design_q (specialised to the design the
+ *     library was built from), and expose their state, for the bit-exact
+ *     comparison with designer/bittrue.py;
  *   - application: pb_sil_app_* feed wire messages to pb_app_on_message, so
  *     the supervisor and codec run exactly as on the host program.
  */
@@ -34,8 +36,16 @@ void pb_sil_ctrl_init_coeffs(void *ctrl, const pb_ctrl_coeffs_q_t *coeffs);
 /** sizeof(pb_ctrl_coeffs_q_t), so the caller can check its mirror of the struct. */
 size_t pb_sil_coeffs_size(void);
 
-/** One control step: pb_ctrl_step_q. */
+/** One control step: pb_ctrl_step_q (the generic step, any coefficients). */
 void pb_sil_ctrl_step(void *ctrl, const int16_t x[4], const int16_t omega[3], int16_t v_ref, int16_t tau[3]);
+
+/**
+ * One control step: pb_ctrl_step_design_q, specialised to the design of
+ * pb_sil_design_hash32(); it ignores the instance's coefficients, so it is
+ * only meaningful on an instance initialised with pb_sil_ctrl_init.
+ */
+void pb_sil_ctrl_step_design(void *ctrl, const int16_t x[4], const int16_t omega[3], int16_t v_ref,
+                             int16_t tau[3]);
 
 /** Set wheel i's memory (i < 3; other i are ignored) and mark the controller primed. */
 void pb_sil_ctrl_set_wheel(void *ctrl, unsigned i, int32_t integ, int32_t deriv, int16_t omega_prev,
