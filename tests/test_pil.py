@@ -5,7 +5,10 @@ design hash, and runs 300 lockstep steps whose torques are those of the
 bit-true model (designer.bittrue), every step with its instruction count
 (PIL_CYCLES); the M4 image does the same once, shorter, on mps2-an386. The
 instruction counts are checked against an instruction trace of QEMU; the
-realtime mode, the fault report and the start-up errors are checked too.
+realtime mode, the fault report and the start-up errors are checked too, and
+the reading of the socket: one read takes every byte that has arrived, and
+each count stays paired with its step however the bytes arrive (a real TCP
+server on loopback in QEMU's place).
 Frames are hil/links/framing.py's and messages hil/wire_codec.Wire's, through
 hil.links.SerialLink, as the harness runs them.
 
@@ -19,9 +22,11 @@ import math
 import random
 import re
 import shutil
+import socket
 import statistics
 import struct
 import subprocess
+import threading
 import time
 from fractions import Fraction
 from pathlib import Path
@@ -35,7 +40,7 @@ from designer.design import make_design
 from designer.errors import UserError
 from hil.links import pil
 from hil.links.framing import Frame, encode_frame
-from hil.links.serial_link import SerialLink
+from hil.links.serial_link import SerialLink, read_frame_log
 from hil.links.wire_codec import Wire
 
 pytest.importorskip("serial", reason="pyserial is needed for the socket:// port")
@@ -46,6 +51,8 @@ STEPS_M4 = 100
 TRACE_STEPS = 3
 TRACE_MAX_BYTES = 200 << 20
 FIRMWARE = ctools.REPO / "firmware"
+STEP_INSTRUCTIONS = (100, 3000)
+"""Open bounds on one control step's count: ~29 multiplies of work, generic (~580) or specialised step."""
 
 
 def _need(tool: str, hint: str) -> None:
@@ -148,9 +155,10 @@ def _report(capsys, line: str) -> None:
 
 # ---- lockstep, bit-true, with instruction counts ----------------------------
 
-def test_m3_runs_300_lockstep_steps_bit_true_with_an_instruction_count_each(built, design, capsys):
+def test_m3_runs_300_lockstep_steps_bit_true_with_an_instruction_count_each(built, design, capsys, tmp_path):
     elfs, wire, _ = built
-    with pil.QemuFirmware(elfs["cortex-m3"], "cortex-m3", wire=wire) as q:
+    rx_log = tmp_path / "rx.log"
+    with pil.QemuFirmware(elfs["cortex-m3"], "cortex-m3", wire=wire, frame_log=rx_log) as q:
         assert q.hello.design_hash32 == int(design.hash[:8], 16) and q.hello.core == 3
         assert q.hello.mode == "lockstep"
         link = _serial_link(q, wire)
@@ -164,9 +172,13 @@ def test_m3_runs_300_lockstep_steps_bit_true_with_an_instruction_count_each(buil
         instr = q.instructions()
         assert [k for k, _ in instr] == list(range(STEPS_M3 + 1)), "one PIL_CYCLES per step, before its TORQUE"
         counts = [n for _, n in instr]
-        assert all(300 < n < 3000 for n in counts), (min(counts), max(counts))
+        assert all(STEP_INSTRUCTIONS[0] < n < STEP_INSTRUCTIONS[1] for n in counts), (min(counts), max(counts))
+        reads = q.port.reads
         stack = q.query().stack_used
         assert 0 < stack < 1024, stack
+    received = sum(len(f) for _, _, f in read_frame_log(rx_log))
+    # QEMU's UART sends a byte per guest store; a read takes every byte there, not one (as it once did)
+    assert reads < received, (reads, received)
     _report(capsys, f"PIL cortex-m3 (mps2-an385, -icount shift={pil.ICOUNT_SHIFT}): {STEPS_M3} lockstep steps in "
                     f"{seconds:.3f} s = {1000 * seconds / STEPS_M3:.3f} s per 1,000 steps; instructions per "
                     f"step min {min(counts)} median {statistics.median(counts):g} max {max(counts)}; "
@@ -179,7 +191,7 @@ def test_m4_runs_lockstep_bit_true_once(built, design, capsys):
         assert q.hello.core == 4 and q.hello.design_hash32 == int(design.hash[:8], 16)
         seconds, _, _ = _lockstep(q, _serial_link(q, wire), wire, design, STEPS_M4, seed=7)
         counts = [n for _, n in q.instructions()]
-        assert len(counts) == STEPS_M4 and all(300 < n < 3000 for n in counts)
+        assert len(counts) == STEPS_M4 and all(STEP_INSTRUCTIONS[0] < n < STEP_INSTRUCTIONS[1] for n in counts)
     _report(capsys, f"PIL cortex-m4 (mps2-an386): {STEPS_M4} lockstep steps, {1000 * seconds / STEPS_M4:.3f} s "
                     f"per 1,000 steps; instructions per step min {min(counts)} median "
                     f"{statistics.median(counts):g} max {max(counts)}")
@@ -196,6 +208,15 @@ def _symbol(elf: Path, name: str) -> tuple[int, int]:
         if parts[-1] == name:
             return int(parts[0], 16), (int(parts[1], 16) if len(parts) == 4 else 0)
     raise AssertionError(f"{name} not in {elf.name}")
+
+
+def _wrapped_step(elf: Path) -> str:
+    """The control step the image counts: the NAME of its ``__wrap_NAME`` (the Makefile's CTRL_STEP)."""
+    out = subprocess.run(["arm-none-eabi-nm", str(elf)], capture_output=True, text=True, check=True,
+                         timeout=30).stdout
+    names = sorted({m.group(1) for m in re.finditer(r" T __wrap_(\w+)$", out, re.M)})
+    assert len(names) == 1, f"{elf.name}: wrapped functions {names}, expected the control step alone"
+    return names[0]
 
 
 _TRACE = re.compile(r"^Trace \d+: 0x[0-9a-f]+ \[[0-9a-f]+/([0-9a-f]+)/")
@@ -252,12 +273,13 @@ def test_the_instruction_count_is_what_an_instruction_trace_counts(built, design
     assert log.stat().st_size < TRACE_MAX_BYTES
     before, _ = _symbol(elf, "pb_cm_cvr_read_before")
     after, _ = _symbol(elf, "pb_cm_cvr_read_after")
-    traced = trace_counts(log, before, after, _symbol(elf, "pb_ctrl_step_q"))
+    step = _wrapped_step(elf)
+    traced = trace_counts(log, before, after, _symbol(elf, step))
     assert [n for n, _ in traced] == measured, (traced, measured)
     overhead = {n - inside for n, inside in traced}
     assert len(overhead) == 1, traced  # the wrapper's own instructions do not vary
     _report(capsys, f"{core}: SysTick-decoded {measured} = traced {[n for n, _ in traced]} instructions per step; "
-                    f"of which in pb_ctrl_step_q {[i for _, i in traced]}, call overhead {overhead.pop()}")
+                    f"of which in {step} {[i for _, i in traced]}, call overhead {overhead.pop()}")
 
 
 # ---- the port's link accounting ---------------------------------------------------
@@ -505,3 +527,102 @@ def test_a_fault_frame_in_the_tap_raises_a_link_error():
 
     with pytest.raises(LinkError, match=r"HardFault at pc=0x00001234 \(CFSR=0x00010000\)"):
         pil.CyclePort(FakePort()).read(64)
+
+
+# ---- reading the socket: whole bursts, counts paired with their steps (loopback TCP, no QEMU) ----
+
+class _Uart:
+    """QEMU's side of the PIL socket, played by a real TCP server on loopback (TCP_NODELAY, as QEMU's)."""
+
+    def __init__(self) -> None:
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.server.settimeout(REPLY_TIMEOUT_S)
+        import serial
+
+        self.port = serial.serial_for_url(f"socket://127.0.0.1:{self.server.getsockname()[1]}", timeout=0.05)
+        self.peer, _ = self.server.accept()
+        self.peer.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+    def landed(self, n: int) -> None:
+        """Wait (bounded) until n bytes wait unread on the harness's socket."""
+        deadline = time.monotonic() + REPLY_TIMEOUT_S
+        while len(self.port._socket.recv(1 << 16, socket.MSG_PEEK)) < n:  # noqa: SLF001 - look, do not take
+            assert time.monotonic() < deadline, f"{n} bytes did not arrive on loopback"
+            time.sleep(0.001)
+
+    def close(self) -> None:
+        self.port.close()
+        self.peer.close()
+        self.server.close()
+
+
+def _answer(wire: Wire, k: int, ticks: int, status: bool) -> bytes:
+    """What the firmware sends for step k: [STATUS], PIL_CYCLES, TORQUE (seq numbers as the port's)."""
+    out = b""
+    if status:
+        out += encode_frame(wire.by_name["STATUS"].can_id & 0xFF, 3 * k, wire.by_name["STATUS"].encode({"STATE": 1}))
+    out += encode_frame(pil.PIL_CYCLES_ID, (3 * k + 1) & 0xFF, struct.pack("<I", ticks))
+    t = wire.by_name["TORQUE"]
+    return out + encode_frame(t.can_id & 0xFF, (3 * k + 2) & 0xFF, t.encode({"TAU1": k, "STEP": k}))
+
+
+def test_a_read_takes_every_byte_that_has_arrived_not_one(tmp_path):
+    wire = _torque_wire(tmp_path)
+    uart = _Uart()
+    try:
+        port = pil.CyclePort(uart.port, wire)
+        link = SerialLink(port, {c.can_id & 0xFF: c.can_id for c in wire.by_name.values()})
+        stream = _answer(wire, 0, 1846, status=True)
+        uart.peer.sendall(stream)
+        uart.landed(len(stream))
+        got = [wire.decode(*link.recv(REPLY_TIMEOUT_S))[0] for _ in range(2)]
+        assert got == ["STATUS", "TORQUE"]
+        assert port.reads == 1, f"{port.reads} reads for {len(stream)} bytes that were all there"
+        assert link.recv(0.01) is None and port.cycles == [(0, 1846)]
+        uart.peer.close()  # QEMU gone: one clear error, not a silent hang or a busy loop
+        with pytest.raises(pil.LinkError, match="closed the serial connection"):
+            port.read_available(REPLY_TIMEOUT_S)
+    finally:
+        uart.close()
+
+
+@pytest.mark.parametrize("cut", [1, 5, 13, 0], ids=["bytewise", "5-byte-pieces", "13-byte-pieces", "whole"])
+def test_counts_stay_paired_with_their_steps_however_the_bytes_arrive(tmp_path, cut):
+    """Lockstep as the harness runs it: a request, then the answer in pieces that land apart."""
+    wire = _torque_wire(tmp_path)
+    uart = _Uart()
+    rng = random.Random(cut)
+    steps = 40
+    ticks = [rng.randrange(700, 2200) for _ in range(steps)]
+    answers = [_answer(wire, k, ticks[k], status=k % 7 == 0) for k in range(steps)]
+
+    def firmware() -> None:  # one answer per request byte, sent in pieces of `cut` bytes
+        for data in answers:
+            if not uart.peer.recv(1):
+                return
+            pieces = [data] if cut == 0 else [data[i:i + cut] for i in range(0, len(data), cut)]
+            for piece in pieces:
+                uart.peer.sendall(piece)
+                time.sleep(0.0002)
+
+    thread = threading.Thread(target=firmware, daemon=True)
+    thread.start()
+    try:
+        port = pil.CyclePort(uart.port, wire)
+        link = SerialLink(port, {c.can_id & 0xFF: c.can_id for c in wire.by_name.values()})
+        torque = wire.by_name["TORQUE"]
+        for k in range(steps):
+            port.write(b"?")
+            deadline = time.monotonic() + REPLY_TIMEOUT_S
+            while True:
+                got = link.recv(deadline - time.monotonic())
+                assert got is not None, f"no TORQUE for step {k}"
+                if got[0] == torque.can_id:
+                    assert torque.decode(got[1])["STEP"] == k
+                    break
+            assert port.cycles[-1:] == [(k, ticks[k])], k  # known as soon as its TORQUE is read
+        assert port.cycles == list(enumerate(ticks))
+        assert port.reads <= sum(map(len, answers))
+    finally:
+        thread.join(REPLY_TIMEOUT_S)
+        uart.close()

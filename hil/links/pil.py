@@ -14,7 +14,12 @@ microcontroller build exactly as to the host program: wrap the port in
 
 The TCP port has TCP_NODELAY on both ends (QEMU's ``nodelay=on``, and
 :func:`_no_delay` on pyserial's socket): without it a lockstep step takes
-~48 ms, not under 1 ms. QEMU is given ``tcp:127.0.0.1:PORT,server=on,wait=off`` with a
+~48 ms, not under 1 ms. QEMU's UART passes the guest's bytes on one at a
+time, so an answer arrives in pieces; the port is read with
+:func:`read_available` (every byte already there in one ``recv``), not
+pyserial's ``read(max(1, in_waiting))``, which on ``socket://`` wakes once
+per byte (benchmarks/bench_pil_link.py: the harness beside a minimal loop
+on the same link). QEMU is given ``tcp:127.0.0.1:PORT,server=on,wait=off`` with a
 PORT that the OS just handed out (a socket bound to port 0, then closed), so
 runs in parallel get different ports; if another process takes the port in the
 instant between, QEMU exits at once with "Address already in use" and the start
@@ -42,7 +47,12 @@ framing but with ids the DBC does not use, which the harness ignores:
   instructions from the first SysTick read to the second: pb_ctrl_step_q
   itself plus 4 of the wrapper (the first read, reloading and storing the
   5th argument, the call); tests/test_pil.py checks it against an
-  instruction trace.
+  instruction trace. Each count is paired with its own step's TORQUE
+  however the bytes are cut into reads. Between two runs of the same
+  inputs, about one step in 2,000 differs by one instruction: QEMU's
+  virtual clock then gains 2-3 ticks inside that step (seen in the raw
+  tick counts, in the harness and in the minimal loop alike), a property of
+  its ``-icount`` clock, not of the reading.
 - ``0x7D PIL_FAULT`` / ``0x7C PIL_UNEXPECTED``: the firmware faulted and
   stopped; reading them raises :class:`FirmwareFault` (a
   :class:`hil.links.LinkError`, so a run records it and keeps its results).
@@ -59,6 +69,7 @@ then SIGKILL) with a bounded wait.
 from __future__ import annotations
 
 import math
+import select
 import shutil
 import socket
 import statistics
@@ -100,6 +111,8 @@ HELLO_TIMEOUT_S = 3.0
 """Longest wait for the firmware's answer to PIL_HELLO."""
 STOP_TIMEOUT_S = 2.0
 PORT_ATTEMPTS = 3
+RECV_SIZE = 1 << 16
+"""Most bytes taken from the socket in one ``recv``: far more than a step's answer."""
 
 INSTALL_HINT = "apt-get install --no-install-recommends qemu-system-arm"
 
@@ -147,6 +160,77 @@ def fault_message(frame: Frame) -> str:
     if frame.msg_id == PIL_FAULT_ID:
         return f"the firmware took a HardFault at pc=0x{a:08x} (CFSR=0x{b:08x}) and stopped"
     return f"the firmware took unexpected exception {a & 0x1FF} at pc=0x{b:08x} and stopped"
+
+
+def read_available(port, timeout: float) -> bytes:
+    """Every byte that has arrived on ``port``, waiting up to ``timeout`` s for the first.
+
+    QEMU's CMSDK UART hands the chardev one byte per guest store, so on the
+    TCP socket a step's answer (PIL_CYCLES + TORQUE, 24 bytes) arrives in
+    pieces. pyserial's ``socket://`` cannot take "what is there": its
+    ``in_waiting`` is a ``select`` that says 0 or 1, and ``read(n)`` returns
+    only at n bytes or at the timeout, so ``read(max(1, in_waiting))`` wakes
+    once per byte (three system calls each; ~26 reads a step). Here, on the
+    socket pyserial keeps (``_socket``, non-blocking since it connected): one
+    ``recv`` of everything already there, else one bounded ``select`` and one
+    ``recv``. Any other port (a tty, a pty, a test double) is read as
+    :class:`hil.links.SerialLink` always read it.
+
+    Parameters
+    ----------
+    port : serial.Serial or compatible
+        A pyserial port; ``socket://`` ones take the fast path.
+    timeout : float
+        Longest wait for the first byte, in seconds (0: do not wait).
+
+    Returns
+    -------
+    bytes
+        b"" when nothing came within ``timeout``.
+
+    Raises
+    ------
+    LinkError
+        The peer (QEMU) closed the connection.
+    OSError
+        The socket failed (as pyserial's ``SerialException``, an OSError).
+    """
+    sock = getattr(port, "_socket", None)
+    if not isinstance(sock, socket.socket):
+        port.timeout = max(0.0, timeout)
+        return port.read(max(1, port.in_waiting))
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            data = sock.recv(RECV_SIZE)
+            break
+        except BlockingIOError:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([sock], [], [], left)[0]:
+                return b""
+    if not data:
+        raise LinkError(f"{QEMU} closed the serial connection (the firmware's UART)")
+    return data
+
+
+def write_all(port, data: bytes) -> None:
+    """Write ``data`` to ``port``: one ``send`` on a ``socket://`` port, pyserial's write otherwise.
+
+    pyserial's socket ``write`` follows every ``send`` with a ``select`` for
+    writability even when all was sent; a step's 28 bytes always fit the
+    socket's buffer, so one ``send`` is the whole write. Whatever a ``send``
+    leaves (a full buffer) goes through pyserial's write, bounded by its
+    ``write_timeout``.
+    """
+    sock = getattr(port, "_socket", None)
+    sent = 0
+    if isinstance(sock, socket.socket):
+        try:
+            sent = sock.send(data)
+        except BlockingIOError:
+            sent = 0
+    if sent < len(data):
+        port.write(data[sent:])
 
 
 class CycleCollector:
@@ -202,6 +286,11 @@ class CyclePort:
     answers, and raises :class:`FirmwareFault` on a fault frame. Everything
     else a pyserial port has is passed through.
 
+    :meth:`read_available` is what :class:`hil.links.SerialLink` reads with
+    when the port has it: whole bursts from the socket (:func:`read_available`),
+    not a byte per wake-up. :attr:`reads` counts the reads that returned bytes
+    (fewer than the bytes: what tests/test_pil.py bounds).
+
     Parameters
     ----------
     port : serial.Serial
@@ -213,6 +302,7 @@ class CyclePort:
 
     def __init__(self, port, wire=None, frame_log: Path | None = None) -> None:
         self._port = port
+        self.reads = 0
         self._parser = FrameParser()
         tid, step_of = _torque_decoder(wire)
         self.collector = CycleCollector(tid, step_of)
@@ -233,11 +323,20 @@ class CyclePort:
     # -- what SerialLink and the tests use
     def read(self, size: int = 1) -> bytes:
         data = self._port.read(size)
+        self.reads += bool(data)
         self._tap(data)
         return data
 
-    def write(self, data: bytes) -> int | None:
-        return self._port.write(data)
+    def read_available(self, timeout: float) -> bytes:
+        """Every byte that has arrived, waiting up to ``timeout`` s for the first (:func:`read_available`)."""
+        data = read_available(self._port, timeout)
+        self.reads += bool(data)
+        self._tap(data)
+        return data
+
+    def write(self, data: bytes) -> int:
+        write_all(self._port, data)
+        return len(data)
 
     @property
     def timeout(self):
@@ -439,7 +538,13 @@ class QemuFirmware:
             if now >= next_send:  # the first bytes may reach QEMU before the guest enabled its UART
                 self.raw_port.write(hello)
                 next_send = now + 0.5
-            for f in parser.feed(self.raw_port.read(64)):
+            try:
+                got = read_available(self.raw_port, min(0.05, max(0.0, deadline - now)))
+            except (LinkError, OSError) as exc:
+                tail = self._stderr_tail()
+                raise PilError(f"{QEMU} -M {self.machine} closed its serial port before the firmware answered "
+                               f"({exc})" + (f": {tail}" if tail else "")) from None
+            for f in parser.feed(got):
                 if f.msg_id == PIL_HELLO_ID and len(f.data) == 8:
                     return Hello.decode(bytes(f.data))
                 if f.msg_id in (PIL_FAULT_ID, PIL_UNEXPECTED_ID):
@@ -491,8 +596,7 @@ class QemuFirmware:
             left = deadline - time.monotonic()
             if left <= 0:
                 raise PilError(f"no PIL_HELLO answer within {timeout:g} s")
-            self.port.timeout = min(left, 0.05)  # whatever a reader left there, wait briefly
-            self.port.read(max(1, self.port.in_waiting))
+            self.port.read_available(min(left, 0.05))
         return self.port.collector.hellos[-1]
 
     # ---- stop

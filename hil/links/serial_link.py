@@ -30,6 +30,9 @@ class SerialLink:
 
     def __init__(self, port, can_id_of_serial: dict[int, int], frame_log: Path | None = None) -> None:
         self._port = port
+        # A port that can hand over every byte already there (hil.links.pil.CyclePort) is read that
+        # way; any other (tty, pty, socket://) with read(max(1, in_waiting)).
+        self._read_available = getattr(port, "read_available", None)
         self._ids = can_id_of_serial
         self._parser = FrameParser()
         self._rx: collections.deque[Msg] = collections.deque()
@@ -64,9 +67,12 @@ class SerialLink:
             left = deadline - time.monotonic()
             if left <= 0:
                 return None
-            self._port.timeout = left
             try:
-                chunk = self._port.read(max(1, self._port.in_waiting))
+                if self._read_available is not None:  # PIL's socket: whole bursts, not a byte per wake-up
+                    chunk = self._read_available(left)
+                else:
+                    self._port.timeout = left
+                    chunk = self._port.read(max(1, self._port.in_waiting))
             except OSError as exc:
                 raise LinkError(f"serial read failed: {exc}") from None
             if not chunk:
