@@ -22,6 +22,8 @@ import subprocess
 import time
 from pathlib import Path
 
+from hil.links.firmware_proc import terminate
+
 QEMU = "qemu-system-arm"
 MACHINES = {"cortex-m3": "mps2-an385", "cortex-m4": "mps2-an386"}
 ICOUNT_SHIFT = 7
@@ -81,14 +83,7 @@ class QemuConsole:
                 f.close()
             except OSError:
                 pass
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(STOP_TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(STOP_TIMEOUT_S)
-        return proc.returncode
+        return terminate(proc, STOP_TIMEOUT_S)
 
     def readline(self, timeout: float) -> str:
         """The next line the image sends (stripped), within ``timeout`` seconds."""

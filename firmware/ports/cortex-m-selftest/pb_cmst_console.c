@@ -4,8 +4,10 @@
 #include "pb_cmst_console.h"
 
 #include "pb_cm_board.h"
+#include "pb_cm_port.h"
 #include "pb_cm_time.h"
 #include "pb_cm_uart.h"
+#include "pb_design.h"
 
 /** UART polls per byte before the rest of the output is given up. */
 #define TX_SPINS 1000000u
@@ -163,4 +165,45 @@ bool pb_cmst_parse_i32(const char **p, int32_t lo, int32_t hi, int32_t *out)
 bool pb_cmst_at_end(const char *p)
 {
     return *skip_spaces(p) == '\0';
+}
+
+#if defined(__ARM_ARCH_7EM__)
+#define CORE_NUMBER 4u
+#else
+#define CORE_NUMBER 3u
+#endif
+
+_Noreturn void pb_cmst_serve(const char *banner, pb_cmst_command_fn command)
+{
+    char line[PB_CMST_LINE_MAX + 1u];
+
+    pb_cmst_console_init();
+    pb_cmst_put_str(banner);
+    pb_cmst_put_str(" READY core=");
+    pb_cmst_put_dec(CORE_NUMBER);
+    pb_cmst_put_str(" design=");
+    pb_cmst_put_hex32(PB_DESIGN_HASH32);
+    pb_cmst_put_str("\n");
+    for (;;) {
+        if (!pb_cmst_read_line(line)) {
+            pb_cmst_put_str("ERR line too long\n");
+        } else if (line[0] != '\0') {
+            command(line);
+        }
+    }
+}
+
+/* ---- faults (pb_cm_port.h): one line, then stop ---------------------------- */
+
+void pb_cm_fault_report(const uint32_t *frame, uint32_t kind)
+{
+    (void)pb_cm_irq_save();
+    SYST_CSR = 0u;
+    NVIC_ICER0 = 0xFFFFFFFFu;
+    pb_cmst_put_str((kind == 0u) ? "FAULT hardfault pc=" : "FAULT unexpected pc=");
+    pb_cmst_put_hex32((frame != NULL) ? frame[6] : 0xFFFFFFFFu);
+    pb_cmst_put_str("\n");
+    for (;;) {
+        pb_cm_wfi(); /* PRIMASK is set: nothing runs again until reset */
+    }
 }

@@ -45,4 +45,14 @@ bool pb_cmst_parse_i32(const char **p, int32_t lo, int32_t hi, int32_t *out);
 /** Only spaces left at p. */
 bool pb_cmst_at_end(const char *p);
 
+/** A handler of one non-empty command line. */
+typedef void (*pb_cmst_command_fn)(const char *line);
+
+/**
+ * The whole life of a test image: console on, "<banner> READY core=N
+ * design=HASH32" sent, then every non-empty line handed to command, forever
+ * (a line too long answers "ERR line too long").
+ */
+_Noreturn void pb_cmst_serve(const char *banner, pb_cmst_command_fn command);
+
 #endif /* PB_CMST_CONSOLE_H */

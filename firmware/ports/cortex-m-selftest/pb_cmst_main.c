@@ -35,19 +35,12 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#include "pb_cm_board.h"
 #include "pb_cm_port.h"
 #include "pb_cmst_cases.h"
 #include "pb_cmst_console.h"
 #include "pb_cmst_crc32.h"
 #include "pb_cmst_pair.h"
 #include "pb_design.h"
-
-#if defined(__ARM_ARCH_7EM__)
-#define CORE_NUMBER 4u
-#else
-#define CORE_NUMBER 3u
-#endif
 
 #define MAX_ARGS 3u
 
@@ -121,35 +114,6 @@ static void command(const char *line)
 
 int main(void)
 {
-    char line[PB_CMST_LINE_MAX + 1u];
-
-    pb_cmst_console_init();
     pb_cmst_crc32_init();
-    pb_cmst_put_str("PBST READY core=");
-    pb_cmst_put_dec(CORE_NUMBER);
-    pb_cmst_put_str(" design=");
-    pb_cmst_put_hex32(PB_DESIGN_HASH32);
-    pb_cmst_put_str("\n");
-    for (;;) {
-        if (!pb_cmst_read_line(line)) {
-            pb_cmst_put_str("ERR line too long\n");
-        } else if (line[0] != '\0') {
-            command(line);
-        }
-    }
-}
-
-/* ---- faults (pb_cm_port.h) ------------------------------------------------------ */
-
-void pb_cm_fault_report(const uint32_t *frame, uint32_t kind)
-{
-    (void)pb_cm_irq_save();
-    SYST_CSR = 0u;
-    NVIC_ICER0 = 0xFFFFFFFFu;
-    pb_cmst_put_str((kind == 0u) ? "FAULT hardfault pc=" : "FAULT unexpected pc=");
-    pb_cmst_put_hex32((frame != NULL) ? frame[6] : 0xFFFFFFFFu);
-    pb_cmst_put_str("\n");
-    for (;;) {
-        pb_cm_wfi(); /* PRIMASK is set: nothing runs again until reset */
-    }
+    pb_cmst_serve("PBST", command);
 }
