@@ -4,12 +4,21 @@ Design from the ``paper`` preset, generate, build, run paper-1..3 over each
 transport in lockstep, and the floating-point reference beside them. Each
 claim is a check of a scenario (hil/robot/scenarios/*.toml), plus the gain matrix;
 nothing here is tuned to make a claim hold.
+
+The runs are independent (each has its own firmware process and ports), so
+they go one per core in worker processes (:class:`RunPool`); the table, the
+progress lines and the summary figure do not depend on which finished first.
 """
 from __future__ import annotations
 
 import importlib.resources
 import json
+import multiprocessing
+import os
+import sys
 import tomllib
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -20,16 +29,23 @@ from designer import config
 from designer.codegen import generate
 from designer.design import Design, make_design
 from designer.design_file import canonical_json
+from designer.errors import UserError
 from designer.fileio import write_atomic
-from designer.firmware_build import build_firmware
+from designer.firmware_build import Artifacts, build_firmware
 from hil.runners import float_model
 from hil.robot import scenario as scenarios
 from hil.results.metrics import Trajectory, compute, evaluate
-from hil.results.plots import fig4
+from hil.results.plots import PLOT_CHOICES, fig4, start_method
 from hil.runners.session import RunResult, TransportOptions, run
 
 PAPER_SCENARIOS = ("paper-1", "paper-2", "paper-3")
 PIL_CORE = "cortex-m3"
+DEFAULT_PLOTS = "summary"
+"""``--plots`` of ``pipebot reproduce``: the summary figure only; every run's figure with ``all``."""
+RUN_TIMEOUT_S = 600.0
+"""The longest wait for the next of the runs to finish (each run bounds its own waits far below this)."""
+# Relative cost of a run by transport, to start the longest first (2,000 steps: pil ~3 s, can ~1.2 s, ...).
+_COST = {"pil": 4, "can": 3, "serial": 2, "sil": 1}
 
 
 @dataclass
@@ -86,9 +102,29 @@ def gain_row(design: Design, transports: list[str]) -> Row:
     return row
 
 
-def run_all(out: Path, transports: list[str], cc: str = "gcc", plot: bool = True,
-            progress=print) -> dict[str, Any]:
-    """Run the whole reproduction into ``out``; returns the table as a dict."""
+def run_all(out: Path, transports: list[str], cc: str = "gcc", plots: str = DEFAULT_PLOTS,
+            progress=print, jobs: int | None = None) -> dict[str, Any]:
+    """Run the whole reproduction into ``out``; returns the table as a dict.
+
+    Parameters
+    ----------
+    out : Path
+        The folder for ``reproduction.md``/``.json``, ``fig4.png``, ``build/`` and ``runs/``.
+    transports : list of str
+        The firmware's columns, in order (the first is the summary figure's).
+    cc : str
+        The host compiler.
+    plots : {"all", "summary", "none"}
+        Which figures to draw: every run's ``fig4.png`` and the summary
+        ``out/fig4.png``, the summary only (the default), or none.
+    progress : callable
+        Receives one line per stage and per run, in the table's order.
+    jobs : int, optional
+        Runs at once, each in its own process (default: one per core); 1 runs
+        them one after another in this process.
+    """
+    if plots not in PLOT_CHOICES:
+        raise UserError(f"--plots {plots}: choose one of {', '.join(PLOT_CHOICES)}")
     out.mkdir(parents=True, exist_ok=True)
     design = make_design(config.load(preset="paper"))
     write_atomic(out / "build" / "design.json", canonical_json(design.doc))
@@ -96,45 +132,78 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", plot: bool = True
     progress(f"design {design.hash[:16]}: K computed; loops sampled at {smp['rate_hz']:g} Hz have spectral radius "
              f"{smp['stabilizer']['spectral_radius']:.4f} (stabilizer) and {smp['velocity']['spectral_radius']:.4f} (velocity)")
     generate(design.doc, out / "build" / "generated")
-    art = build_firmware(design.doc, out / "build", cc)
-    progress(f"firmware built with {cc}: {art.host_program}")
     notes: list[str] = []
-    if "pil" in transports:
-        missing = pil_missing()
-        if missing:
-            transports = [t for t in transports if t != "pil"]
-            notes.append(f"pil column left out: {missing}")
-            progress(notes[-1])
-        else:
-            art = replace(art, elf=build_firmware(design.doc, out / "build", target=PIL_CORE).elf)
-            progress(f"{PIL_CORE} image built: {art.elf}")
+    missing = pil_missing() if "pil" in transports else None
+    if missing:
+        transports = [t for t in transports if t != "pil"]
+        notes.append(f"pil column left out: {missing}")
+    float_arrays: dict[str, dict[str, np.ndarray]] = {}
+    # three make runs at once, each waiting on its compiler: the host program and the SIL library are one
+    # compiler call each into fw-CC/ (firmware/Makefile: no object shared between them), the image its own folder
+    with ThreadPoolExecutor(3) as ex:
+        host = [ex.submit(build_firmware, design.doc, out / "build", cc, (t,)) for t in ("host", "sil")]
+        elf = ex.submit(build_firmware, design.doc, out / "build", target=PIL_CORE) if "pil" in transports else None
+        for name in PAPER_SCENARIOS:  # the floating-point reference, while they compile
+            float_arrays[name] = float_model.run(scenarios.load(name), design)
+        art = [f.result() for f in host][0]  # fw-CC/ holds both the host program and the SIL library
+        art = replace(art, elf=elf.result().elf) if elf else art
+    progress(f"firmware built with {cc}: {art.host_program}")
+    if missing:
+        progress(notes[-1])
+    elif art.elf is not None:
+        progress(f"{PIL_CORE} image built: {art.elf}")
 
     columns = ["float model", *transports]
     instructions: dict[str, Any] = {}
     rows: list[Row] = [gain_row(design, transports)]
     runs: dict[str, dict[str, Any]] = {}
-    float_arrays = {}
     errors: dict[str, str] = {}
+    order = [(name, t) for name in PAPER_SCENARIOS for t in transports]
+    ref = transports[0] if transports else None
+
+    def draw_summary() -> None:
+        ref_arrays = {n: _arrays(pool.result((n, ref)).folder) for n in PAPER_SCENARIOS} if ref else {}
+        series = [(f"iteration {n[-1]} ({ref})", a) for n, a in ref_arrays.items()]
+        series += [(f"iteration {n[-1]} (float)", float_arrays[n]) for n in PAPER_SCENARIOS]
+        fig4(series, ref_arrays.get("paper-3", float_arrays["paper-3"]), out / "fig4.png",
+             "pipebot reproduce: Fig. 4 (torques: iteration 3)")
+
+    def finished(name: str, t: str, r: RunResult) -> None:
+        runs.setdefault(name, {})[t] = r
+        if "instructions_per_step" in r.timing:
+            instructions[name] = r.timing["instructions_per_step"]
+        if r.outcome.error:
+            errors[f"{name} over {t}"] = r.outcome.error
+        progress(f"{name} over {t}: {r.outcome.steps_done} steps, "
+                 f"{sum(c.passed for c in r.checks)}/{len(r.checks)} checks pass"
+                 + (f", ERROR {r.outcome.error}" if r.outcome.error else ""))
+
+    with RunPool(jobs or default_jobs(), design.doc, art, out / "runs", plots == "all") as pool:
+        # the summary figure's runs first, then the longest (pil) first, so that the cores finish together
+        for key in sorted(order, key=lambda k: (k[1] != ref, -_COST.get(k[1], 0))):
+            pool.submit(*key)
+        shown, drawn = 0, plots == "none"
+        if plots == "none":  # out/ holds this reproduction's results only
+            (out / "fig4.png").unlink(missing_ok=True)
+        while shown < len(order) or not drawn:
+            busy = True
+            while shown < len(order) and pool.done(order[shown]):  # progress in the table's order
+                finished(*order[shown], pool.result(order[shown]))
+                shown, busy = shown + 1, False
+            if not drawn and all(pool.done((n, ref)) for n in PAPER_SCENARIOS if ref):
+                draw_summary()  # while the other runs go on
+                drawn, busy = True, False
+            if busy:
+                pool.wait_any()
+
     for name in PAPER_SCENARIOS:
         sc = scenarios.load(name)
-        arrays = float_model.run(sc, design)
-        float_arrays[name] = arrays
+        arrays = float_arrays[name]
         traj = Trajectory.from_arrays(*(arrays[c] for c in ("t_s", "v_mps", "phi_rad", "phidot_radps", "psi_rad",
                                                            "psidot_radps", "tau1_Nm", "tau2_Nm", "tau3_Nm",
                                                            "v_ref_mps")))
         results = {"float model": evaluate(sc.checks, compute(traj, sc.metric_options))}
-        for t in transports:
-            r: RunResult = run(design.doc, sc, art, TransportOptions(transport=t), out / "runs" / f"{name}-{t}",
-                               plot=plot)
-            runs.setdefault(name, {})[t] = r
-            results[t] = r.checks
-            if "instructions_per_step" in r.timing:
-                instructions[name] = r.timing["instructions_per_step"]
-            if r.outcome.error:
-                errors[f"{name} over {t}"] = r.outcome.error
-            progress(f"{name} over {t}: {r.outcome.steps_done} steps, "
-                     f"{sum(c.passed for c in r.checks)}/{len(r.checks)} checks pass"
-                     + (f", ERROR {r.outcome.error}" if r.outcome.error else ""))
+        results.update({t: r.checks for t, r in runs.get(name, {}).items()})
         for i, check in enumerate(sc.checks):
             row = Row(f"{name}: {check.name}", _threshold(check))
             for col in columns:
@@ -149,19 +218,92 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", plot: bool = True
     if instructions:
         rows.append(_instructions_row(instructions, columns))
     bitexact = _bit_identical(runs, transports)
-    if plot:
-        ref = transports[0] if transports else None
-        series = [(f"iteration {n[-1]} ({ref})", _arrays(runs[n][ref].folder)) for n in PAPER_SCENARIOS] if ref else []
-        series += [(f"iteration {n[-1]} (float)", float_arrays[n]) for n in PAPER_SCENARIOS]
-        fig4(series, _arrays(runs["paper-3"][ref].folder) if ref else float_arrays["paper-3"], out / "fig4.png",
-             "pipebot reproduce: Fig. 4 (torques: iteration 3)")
     table = {"design_hash": design.hash, "columns": columns, "errors": errors, "bit_identical": bitexact,
              "notes": notes, "instructions_per_step": instructions,
              "rows": [{"claim": r.claim, "paper": r.paper, "measured": r.measured, "passed": r.passed,
                        "verdict": r.verdict} for r in rows]}
     (out / "reproduction.json").write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
-    write_atomic(out / "reproduction.md", markdown(table, design))
+    write_atomic(out / "reproduction.md", markdown(table, design, plots != "none"))
     return table
+
+
+def default_jobs() -> int:
+    """Runs at once: one per core this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _run_one(doc: dict[str, Any], name: str, transport: str, art: Artifacts, folder: Path,
+             plot: bool, progress: bool = True) -> RunResult:
+    """One paper run (in a worker process): the scenario is loaded there, by name."""
+    return run(doc, scenarios.load(name), art, TransportOptions(transport=transport), folder, plot=plot,
+               progress=progress)
+
+
+class RunPool:
+    """The paper runs, ``jobs`` at once in worker processes (or one after another here for 1).
+
+    Each run starts its own firmware (host program, hub, QEMU) on its own
+    ports and writes its own folder, so runs share nothing but the built
+    firmware. Leaving the block cancels what has not started and waits for
+    what has (every run bounds its own waits).
+    """
+
+    def __init__(self, jobs: int, doc: dict[str, Any], art: Artifacts, runs_dir: Path, plot: bool) -> None:
+        self.jobs, self.doc, self.art, self.runs_dir, self.plot = jobs, doc, art, runs_dir, plot
+        self._pool: ProcessPoolExecutor | None = None
+        self._futures: dict[tuple[str, str], Future] = {}
+        self._queue: list[tuple[str, str]] = []  # jobs == 1: what is left to run here, in order
+
+    def __enter__(self) -> RunPool:
+        if self.jobs > 1:
+            for stream in (sys.stdout, sys.stderr):  # forked workers would flush their copies again
+                stream.flush()
+            self._pool = ProcessPoolExecutor(self.jobs, mp_context=multiprocessing.get_context(start_method()))
+        return self
+
+    def _args(self, key: tuple[str, str]) -> tuple:
+        name, transport = key
+        return self.doc, name, transport, self.art, self.runs_dir / f"{name}-{transport}", self.plot
+
+    def submit(self, name: str, transport: str) -> None:
+        """Queue ``name`` over ``transport`` (runs start in the order queued)."""
+        key = (name, transport)
+        if self._pool is not None:  # no step counts from runs in parallel: they would overwrite each other
+            self._futures[key] = self._pool.submit(_run_one, *self._args(key), False)
+        else:
+            self._futures[key] = Future()
+            self._queue.append(key)
+
+    def done(self, key: tuple[str, str]) -> bool:
+        """Whether run ``key`` has finished (or failed)."""
+        return self._futures[key].done()
+
+    def result(self, key: tuple[str, str]) -> RunResult:
+        """The finished run ``key``; re-raises what stopped it, a worker's death as one line."""
+        try:
+            return self._futures[key].result(timeout=0)
+        except BrokenProcessPool as exc:
+            raise UserError(f"{key[0]} over {key[1]}: the run's process died ({exc})") from None
+
+    def wait_any(self) -> None:
+        """Until one more run has finished, at most :data:`RUN_TIMEOUT_S`."""
+        if self._pool is None:
+            key = self._queue.pop(0)
+            try:
+                self._futures[key].set_result(_run_one(*self._args(key)))
+            except Exception as exc:  # noqa: BLE001 - raised again by result(), as from a worker
+                self._futures[key].set_exception(exc)
+            return
+        pending = [f for f in self._futures.values() if not f.done()]
+        if pending and not wait(pending, timeout=RUN_TIMEOUT_S, return_when=FIRST_COMPLETED)[0]:
+            raise UserError(f"no run finished within {RUN_TIMEOUT_S:g} s")
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _arrays(folder: Path) -> dict[str, np.ndarray]:
@@ -220,8 +362,8 @@ def _initial_range_row(rows: list[Row], columns: list[str]) -> Row:
     return row
 
 
-def markdown(table: dict[str, Any], design: Design) -> str:
-    """reproduction.md: the table, the figure, what differs."""
+def markdown(table: dict[str, Any], design: Design, figure: bool = True) -> str:
+    """reproduction.md: the table, the figure (``figure``: fig4.png was drawn), what differs."""
     cols = table["columns"]
     lines = [
         "# Reproduction of Section 5",
@@ -241,7 +383,7 @@ def markdown(table: dict[str, Any], design: Design) -> str:
             mark = "" if p is None else (" ✓" if p else " ✗")
             cells.append(r["measured"].get(c, "") + mark)
         lines.append(f"| {r['claim']} | {r['paper']} | " + " | ".join(cells) + f" | {r['verdict']} |")
-    lines += ["", "![Fig. 4 as reproduced](fig4.png)", ""]
+    lines += ["", "![Fig. 4 as reproduced](fig4.png)" if figure else "(no figure: `--plots none`)", ""]
     if table["bit_identical"]:
         same = all(table["bit_identical"].values())
         lines.append("Torques over " + ", ".join(cols[1:]) + ": "

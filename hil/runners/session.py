@@ -12,21 +12,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
-import can
-import serial
-
 from designer.errors import UserError
 from designer.firmware_build import Artifacts
 from hil.links import link_budget
-from hil.links.can_hub import CanHub
 from hil.links.firmware_proc import FirmwareProcess
-from hil.links.can_link import CanLink
 from hil.links.link import Link, LinkError
 from hil.links.serial_link import SerialLink
 from hil.links.sil_link import SilLink
 from hil.runners.lockstep import HashMismatch, HilError, RunOutcome, run_lockstep
 from hil.results.metrics import Trajectory, compute, evaluate
-from hil.results.plots import fig4
+from hil.results.plots import FigureWorker, fig4
 from hil.runners.realtime import run_realtime
 from hil.results.recorder import Recorder
 from hil.results.report import write_junit, write_metrics
@@ -97,6 +92,8 @@ def open_link(opts: TransportOptions, art: Artifacts, wire: Wire, folder: Path,
             yield SilLink(SilApp(load_library(art.sil_library)))
             return
         if opts.transport == "serial":
+            import serial  # each transport imports its own machinery: sil needs neither pyserial nor the hub
+
             path = opts.port
             if path is None:
                 fw = stack.enter_context(FirmwareProcess(art.host_program, ["--mode", opts.mode], announce="PTY"))
@@ -111,6 +108,11 @@ def open_link(opts: TransportOptions, art: Artifacts, wire: Wire, folder: Path,
             yield link
             return
         if opts.transport == "can":
+            import can
+
+            from hil.links.can_hub import CanHub
+            from hil.links.can_link import CanLink
+
             if opts.can_interface is None:
                 hub = CanHub("127.0.0.1", 0)
                 hub.start()
@@ -189,11 +191,24 @@ def _progress(label: str):
 
 
 def run(doc: dict[str, Any], scenario: Scenario, art: Artifacts, opts: TransportOptions, folder: Path,
-        allow_hash_mismatch: bool = False, plot: bool = True) -> RunResult:
+        allow_hash_mismatch: bool = False, plot: bool = True, figures: FigureWorker | None = None,
+        progress: bool = True) -> RunResult:
     """Run one scenario over one transport in lockstep and write the run folder.
 
     A failure after the run started (no answer, link broken) is kept in the
     result (``outcome.error``) with everything recorded so far on disk.
+
+    Parameters
+    ----------
+    plot : bool
+        Draw the run's ``fig4.png``; without it, a ``fig4.png`` that an
+        earlier run left in ``folder`` is removed.
+    figures : FigureWorker, optional
+        Draw it there (matplotlib already imported, in parallel with the run)
+        instead of in this process.
+    progress : bool
+        Show the step count on standard error when it is a terminal (runs in
+        parallel turn it off: their counts would overwrite each other).
     """
     if opts.mode == "realtime" and opts.transport == "sil":
         raise UserError("--mode realtime needs a firmware with its own clock: use --transport serial or can")
@@ -201,26 +216,33 @@ def run(doc: dict[str, Any], scenario: Scenario, art: Artifacts, opts: Transport
     rate = float(doc["sampled"]["rate_hz"])
     budget = budget_lines(opts, wire, rate)
     folder.mkdir(parents=True, exist_ok=True)
+    if not plot:  # the folder holds this run's results only
+        (folder / "fig4.png").unlink(missing_ok=True)
     recorder = Recorder(folder, opts.can_channel)
     outcome = RunOutcome()
     timing: dict[str, Any] = {}
     extras: dict[str, Any] = {}
+    title = f"{scenario.name} over {opts.transport} (design {doc['design_hash'][:8]})"
     try:
-        with open_link(opts, art, wire, folder, extras) as link:
-            show = _progress(f"{scenario.name} over {opts.transport}")
-            if opts.mode == "realtime":
-                outcome, timing = run_realtime(doc, scenario, link, wire, recorder, allow_hash_mismatch, show)
-            else:
-                outcome = run_lockstep(doc, scenario, link, wire, recorder, allow_hash_mismatch, show)
-            if "qemu" in extras:
-                timing["instructions_per_step"] = instruction_stats(extras["qemu"].instructions(), opts.core)
-    except HashMismatch:
-        raise
-    except (HilError, LinkError) as exc:
-        outcome.error = str(exc)
+        try:
+            with open_link(opts, art, wire, folder, extras) as link:
+                show = _progress(f"{scenario.name} over {opts.transport}") if progress else None
+                if opts.mode == "realtime":
+                    outcome, timing = run_realtime(doc, scenario, link, wire, recorder, allow_hash_mismatch, show)
+                else:
+                    outcome = run_lockstep(doc, scenario, link, wire, recorder, allow_hash_mismatch, show)
+                if "qemu" in extras:
+                    timing["instructions_per_step"] = instruction_stats(extras["qemu"].instructions(), opts.core)
+        except HashMismatch:
+            raise
+        except (HilError, LinkError) as exc:
+            outcome.error = str(exc)
+        arrays = recorder.arrays()
+        drawing = plot and figures is not None and len(arrays["t_s"]) > 1
+        if drawing:  # the figure process draws while this one writes the other files
+            figures.submit([(scenario.name, arrays)], arrays, folder / "fig4.png", title)
     finally:
         recorder.close()
-    arrays = recorder.arrays()
     metrics: dict[str, Any] = {}
     checks = []
     if len(arrays["t_s"]) > 1:
@@ -229,9 +251,6 @@ def run(doc: dict[str, Any], scenario: Scenario, art: Artifacts, opts: Transport
                                       arrays["tau2_Nm"], arrays["tau3_Nm"], arrays["v_ref_mps"])
         metrics = compute(traj, scenario.metric_options)
         checks = evaluate(scenario.checks, metrics)
-        if plot:
-            fig4([(scenario.name, arrays)], arrays, folder / "fig4.png",
-                 f"{scenario.name} over {opts.transport} (design {doc['design_hash'][:8]})")
     write_metrics(folder, {
         "scenario": scenario.name, "transport": opts.transport, "mode": opts.mode, "timing": timing,
         "design_hash": doc["design_hash"], "firmware_design_hash32": outcome.firmware_hash32,
@@ -243,4 +262,8 @@ def run(doc: dict[str, Any], scenario: Scenario, art: Artifacts, opts: Transport
         "link_budget": budget,
     })
     write_junit(folder, f"{scenario.name}.{opts.transport}", checks, outcome.error, outcome.wall_s)
+    if drawing:  # last: a figure that fails leaves the results written
+        figures.result()
+    elif plot and len(arrays["t_s"]) > 1:
+        fig4([(scenario.name, arrays)], arrays, folder / "fig4.png", title)
     return RunResult(folder, opts.transport, outcome, metrics, checks, budget, timing)

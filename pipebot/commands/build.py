@@ -3,9 +3,6 @@ from __future__ import annotations
 
 import argparse
 
-from designer.design_file import load_design
-from designer.firmware_build import build_firmware
-
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("build", help="build the host firmware program and the SIL library with gcc or clang")
@@ -18,6 +15,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from designer.design_file import load_design
+    from designer.firmware_build import build_firmware  # jinja2, the templates: only when building
+
     doc = load_design(args.design)
     art = build_firmware(doc, args.output, args.cc, target=args.target)
     if art.regenerated:

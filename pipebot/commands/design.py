@@ -4,13 +4,12 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from designer import config
 from designer.errors import UserError
-from designer.design import make_design
-from designer.design_file import canonical_json
-from designer.fileio import write_atomic
-from designer.report import summary
+
+if TYPE_CHECKING:
+    from designer.config import Config
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -25,8 +24,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 
-def load_config(args: argparse.Namespace) -> config.Config:
+def load_config(args: argparse.Namespace) -> Config:
     """The config named by ``--config``/``--preset``, with ``--rate`` applied."""
+    from designer import config
+
     cfg = config.load(args.config, args.preset)
     if args.rate is not None:
         try:
@@ -37,6 +38,12 @@ def load_config(args: argparse.Namespace) -> config.Config:
 
 
 def run(args: argparse.Namespace) -> int:
+    # the designer's numerics (python-control, scipy) load here, not when the parser is built
+    from designer.design import make_design
+    from designer.design_file import canonical_json
+    from designer.fileio import write_atomic
+    from designer.report import summary
+
     design = make_design(load_config(args), discrete=args.discrete)
     text = canonical_json(design.doc)
     out = Path(args.output) / "design.json"

@@ -3,9 +3,6 @@ from __future__ import annotations
 
 import argparse
 
-from designer.codegen import generate
-from designer.design_file import load_design
-
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("generate", help="render C headers, the C codec and the DBC from design.json")
@@ -15,6 +12,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from designer.codegen import generate  # jinja2: only when rendering
+    from designer.design_file import load_design
+
     doc = load_design(args.design)
     written = generate(doc, args.output)
     print(f"design {doc['design_hash'][:16]} -> {args.output}/")

@@ -4,10 +4,12 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from designer.design_file import load_design
 from designer.errors import UserError
-from designer.firmware_build import build_firmware
+
+if TYPE_CHECKING:
+    from hil.results.plots import FigureWorker
 
 
 def add_transport_arguments(p: argparse.ArgumentParser) -> None:
@@ -37,6 +39,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="lockstep: the harness owns the clock (bit-for-bit repeatable); realtime: the firmware "
                         "runs on its own clock and the plant on the wall clock (latency, jitter, deadlines)")
     p.add_argument("-o", "--output", metavar="RUN_DIR", help="run folder (default: a new folder under runs/)")
+    p.add_argument("--plots", choices=("all", "none"), default="all",
+                   help="all: draw the run's fig4.png (default); none: no figure")
     add_transport_arguments(p)
     p.set_defaults(run=run)
 
@@ -57,10 +61,26 @@ def transport_options(args: argparse.Namespace, transport: str):
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.results.plots import FigureWorker
+
+    if args.plots == "none" or args.mode == "realtime":
+        # realtime: nothing may compete with the run for the cores; the figure follows it, in this process
+        return _run(args, None, args.plots != "none")
+    # lockstep: the figure's process starts first and imports matplotlib while this one imports the harness
+    # and runs; only the drawing is left when the run ends
+    with FigureWorker() as figures:
+        return _run(args, figures, True)
+
+
+def _run(args: argparse.Namespace, figures: FigureWorker | None, plot: bool) -> int:
+    from designer.design_file import load_design
+
+    doc = load_design(args.design)  # a missing design is told before the harness is imported
+
+    from designer.firmware_build import build_firmware
     from hil.robot import scenario as scenarios
     from hil.runners.session import run as run_session
 
-    doc = load_design(args.design)
     sc = scenarios.load(args.scenario)
     art = build_firmware(doc, args.build_dir, args.cc)
     if args.transport == "pil":
@@ -68,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
 
         art = replace(art, elf=build_firmware(doc, args.build_dir, target=args.core).elf)
     folder = Path(args.output) if args.output else Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{sc.name}-{args.transport}"
-    result = run_session(doc, sc, art, transport_options(args, args.transport), folder, args.allow_hash_mismatch)
+    result = run_session(doc, sc, art, transport_options(args, args.transport), folder, args.allow_hash_mismatch,
+                         plot=plot, figures=figures)
     for line in result.budget:
         print(f"link budget  {line}")
     o = result.outcome

@@ -3,8 +3,6 @@ from __future__ import annotations
 
 import argparse
 
-from designer.config import preset_names, preset_text
-
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("presets", help="list built-in presets or print one as TOML")
@@ -13,6 +11,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from designer.config import preset_names, preset_text
+
     if args.name is None:
         for name in preset_names():
             print(name)

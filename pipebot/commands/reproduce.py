@@ -17,7 +17,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", metavar="DIR", default="runs/reproduce", help="default: runs/reproduce/")
     p.add_argument("--cc", default="gcc", help="C compiler for the firmware (default gcc)")
     p.add_argument("--json", action="store_true", help="print the table as JSON")
+    p.add_argument("--plots", choices=("all", "summary", "none"), default="summary",
+                   help="summary: DIR/fig4.png only (default); all: also each run's fig4.png; none: no figure")
+    p.add_argument("-j", "--jobs", type=_jobs, metavar="N",
+                   help="runs at once, each in its own process (default: one per core; 1: one after another)")
     p.set_defaults(run=run)
+
+
+def _jobs(text: str) -> int:
+    try:
+        n = int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{n}: at least 1")
+    return n
 
 
 def run(args: argparse.Namespace) -> int:
@@ -29,14 +43,16 @@ def run(args: argparse.Namespace) -> int:
         if t not in TRANSPORTS:
             raise UserError(f"--transports: {t!r} is not one of {', '.join(TRANSPORTS)}")
     quiet = args.json
-    table = run_all(Path(args.output), transports, args.cc,
-                    progress=(lambda s: print(s, file=sys.stderr)) if quiet else print)
+    table = run_all(Path(args.output), transports, args.cc, plots=args.plots, jobs=args.jobs,
+                    progress=(lambda s: print(s, flush=True, file=sys.stderr)) if quiet else
+                    (lambda s: print(s, flush=True)))
     if args.json:
         print(json.dumps(table, indent=2, sort_keys=True))
         return 0
     print()
     print_table(table)
-    print(f"\nreport: {Path(args.output) / 'reproduction.md'}  (plots: fig4.png, runs/)")
+    figures = {"all": "  (plots: fig4.png, runs/)", "summary": "  (plot: fig4.png)", "none": ""}[args.plots]
+    print(f"\nreport: {Path(args.output) / 'reproduction.md'}{figures}")
     return 0
 
 

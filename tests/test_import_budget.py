@@ -1,0 +1,149 @@
+"""The import budget: each command imports what it needs, not what another command needs.
+
+Start-up time is mostly imports (python-control and scipy.signal ~1 s,
+matplotlib ~0.4 s, numpy ~0.1 s), so the budget is checked as *which modules*
+a command leaves in ``sys.modules``, in a fresh interpreter, not as a time
+(benchmarks/bench_startup.py measures the times). Each command also has a
+module it must import, so that a dump that missed the command's imports
+would fail too.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from designer.firmware_build import build_firmware
+from pipebot import cli
+
+TIMEOUT_S = 120.0
+
+# Run ``pipebot ARGS...`` in this interpreter, then write sorted(sys.modules) to OUT.
+# ``--preload MOD`` imports MOD first: a planted import, to show the check catches one.
+WRAPPER = """
+import json, sys
+out, args = sys.argv[1], sys.argv[2:]
+if args[:1] == ["--preload"]:
+    __import__(args[1])
+    args = args[2:]
+from pipebot import cli
+try:
+    code = cli.main(args)
+except SystemExit as exc:  # --version and --help leave through argparse
+    code = exc.code
+with open(out, "w") as f:
+    json.dump({"code": code, "modules": sorted(sys.modules)}, f)
+"""
+
+HEAVY = ("control", "scipy", "matplotlib", "numpy", "can", "cantools", "jinja2", "serial")
+"""What no command needs before it runs: the designer's numerics, the plots, the links, the templates."""
+
+
+def forbidden_in(modules: list[str], forbidden: tuple[str, ...]) -> list[str]:
+    """The modules that are, or are inside, one of the ``forbidden`` packages."""
+    return sorted(m for m in modules for f in forbidden if m == f or m.startswith(f + "."))
+
+
+def imported_by(tmp_path: Path, *args: str, preload: str | None = None) -> dict:
+    out = tmp_path / "modules.json"
+    pre = ["--preload", preload] if preload else []
+    subprocess.run([sys.executable, "-c", WRAPPER, str(out), *pre, *args], cwd=tmp_path, check=True,
+                   timeout=TIMEOUT_S, stdout=subprocess.DEVNULL)
+    return json.loads(out.read_text())
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory, paper_design):
+    """A design.json and its firmware, so that ``pipebot hil`` finds everything up to date."""
+    d = tmp_path_factory.mktemp("budget")
+    (d / "design.json").write_text(json.dumps(paper_design.doc, sort_keys=True, indent=2) + "\n")
+    build_firmware(paper_design.doc, d / "build", "gcc")
+    return d
+
+
+def test_version_imports_nothing_heavy_and_no_harness(tmp_path):
+    r = imported_by(tmp_path, "--version")
+    assert r["code"] == 0 and "pipebot.cli" in r["modules"]
+    assert forbidden_in(r["modules"], HEAVY + ("hil", "designer.config", "designer.design")) == []
+
+
+def test_a_planted_import_is_caught(tmp_path):
+    """The check can fail: the same command with python-control imported first breaks the budget."""
+    r = imported_by(tmp_path, "--version", preload="control")
+    found = forbidden_in(r["modules"], HEAVY)
+    assert "control" in found and "scipy.signal" in found
+
+
+def test_presets_imports_the_config_but_not_the_numerics(tmp_path):
+    r = imported_by(tmp_path, "presets")
+    assert r["code"] == 0 and "designer.config" in r["modules"]
+    assert forbidden_in(r["modules"], ("control", "scipy", "matplotlib", "can", "cantools", "jinja2", "serial",
+                                       "hil", "designer.design", "designer.lqr")) == []
+
+
+def test_can_hub_help_imports_nothing_heavy(tmp_path):
+    r = imported_by(tmp_path, "can-hub", "--help")
+    assert r["code"] == 0
+    assert forbidden_in(r["modules"], HEAVY + ("hil",)) == []
+
+
+def test_a_started_can_hub_imports_the_hub_only(tmp_path):
+    out = tmp_path / "modules.json"
+    proc = subprocess.Popen([sys.executable, "-c", WRAPPER, str(out), "can-hub", "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    try:
+        line = proc.stdout.readline()  # bounded: the hub prints it once listening, or exits
+        assert line.startswith("can-hub listening on 127.0.0.1:"), line + proc.stderr.read()
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=TIMEOUT_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=TIMEOUT_S)
+    r = json.loads(out.read_text())
+    assert r["code"] == 0 and "hil.links.can_hub" in r["modules"]
+    assert forbidden_in(r["modules"], HEAVY + ("designer.config", "hil.runners", "hil.robot")) == []
+
+
+def test_hil_over_sil_imports_neither_python_control_nor_scipy_nor_matplotlib(tmp_path, built):
+    """The figure is drawn by a child process (hil.results.plots.FigureWorker): matplotlib is imported
+    there, in parallel with the run, never in the command's own process."""
+    r = imported_by(tmp_path, "hil", "--scenario", "paper-3", "--transport", "sil", "-o", str(tmp_path / "run"),
+                    "--design", str(built / "design.json"), "--build-dir", str(built / "build"))
+    # exit status 1: a check failed (paper-3's "torques converge within 0.02 s" does not hold); 2 would be an error
+    assert r["code"] in (0, 1) and (tmp_path / "run" / "fig4.png").stat().st_size > 10_000
+    assert {"hil.runners.lockstep", "hil.links.sil_link", "numpy", "cantools"} <= set(r["modules"])
+    assert forbidden_in(r["modules"], ("control", "scipy", "matplotlib", "serial", "jinja2", "hil.links.can_hub",
+                                       "hil.links.pil", "designer.design", "designer.lqr")) == []
+
+
+def test_design_imports_the_numerics_and_no_harness(tmp_path):
+    r = imported_by(tmp_path, "design", "-o", str(tmp_path / "build"))
+    assert r["code"] == 0
+    assert {"control", "scipy.signal", "designer.lqr"} <= set(r["modules"])
+    assert forbidden_in(r["modules"], ("hil", "can", "cantools", "jinja2", "serial")) == []
+
+
+def _options(parser: argparse.ArgumentParser) -> list[tuple]:
+    return [(a.option_strings, a.default, a.help, a.dest) for a in parser._actions if a.dest != "help"]
+
+
+def test_pipebot_can_hub_declares_the_hubs_own_options():
+    """pipebot/commands/can_hub.py repeats hil.links.can_hub.add_arguments (so that the parser does not import
+    the hub): they must not drift apart."""
+    from hil.links import can_hub
+
+    sub = next(a for a in cli.build_parser()._actions if a.dest == "command").choices["can-hub"]
+    hub = argparse.ArgumentParser()
+    can_hub.add_arguments(hub)
+    assert _options(sub) == _options(hub)
+    for bad in ("70000", "-1", "http"):
+        for parser in (sub, hub):
+            with pytest.raises(SystemExit):
+                parser.parse_args(["--port", bad])
+    assert sub.parse_args(["--port", "0"]).port == hub.parse_args(["--port", "0"]).port == 0
