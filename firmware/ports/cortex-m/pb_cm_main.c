@@ -70,8 +70,6 @@
 /** Bytes handled per loop turn before the clock is looked at again. */
 #define PB_CM_RX_PER_TURN 64u
 #define PB_CM_OVERRUNS_AT_ONCE 65535u
-/** Lockstep: polls of the receive ring before WFI (see rx_soon). */
-#define PB_CM_IDLE_SPINS 256u
 
 #if defined(__ARM_ARCH_7EM__)
 #define PB_CM_CORE 4u
@@ -297,21 +295,6 @@ static void on_byte(uint8_t byte)
 
 /* ---- the loop ----------------------------------------------------------------- */
 
-/* A frame's bytes arrive one at a time, tens of microseconds apart (QEMU's
- * UART holds one byte). Waking from WFI for each one costs QEMU a halt and a
- * wake-up of its CPU thread; a short poll of the ring first keeps the CPU
- * running through the frame. Lockstep only: the polls advance the clock
- * (-icount), which realtime mode must keep at the host's pace. */
-static bool rx_soon(void)
-{
-    for (uint32_t i = 0u; i < PB_CM_IDLE_SPINS; ++i) {
-        if (pb_cm_uart_rx_pending()) {
-            return true;
-        }
-    }
-    return false;
-}
-
 static bool pil_ids_free(void)
 {
     static const uint8_t ids[] = {PB_PIL_UNEXPECTED_ID, PB_PIL_FAULT_ID, PB_PIL_CYCLES_ID, PB_PIL_HELLO_ID};
@@ -366,7 +349,7 @@ int main(void)
             port.silent = true;
             continue;
         }
-        if (got > 0u || (port.mode == (uint8_t)PB_RUN_LOCKSTEP && rx_soon())) {
+        if (got > 0u) {
             continue;
         }
         primask = pb_cm_irq_save();
