@@ -626,3 +626,35 @@ def test_counts_stay_paired_with_their_steps_however_the_bytes_arrive(tmp_path, 
     finally:
         thread.join(REPLY_TIMEOUT_S)
         uart.close()
+
+
+def test_each_pinned_qemu_claims_a_cpu_of_its_own(tmp_path):
+    """claim_cpu hands out each CPU once (flock), says 'do not pin' when all are held, and frees on close."""
+    import os
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        pytest.skip("one CPU: QEMU is never pinned")
+    held = [pil.claim_cpu(tmp_path) for _ in cpus]
+    assert sorted(cpu for cpu, _ in held) == cpus
+    assert pil.claim_cpu(tmp_path) == (None, None)
+    first_cpu, first_lock = held[0]
+    first_lock.close()
+    again = pil.claim_cpu(tmp_path)
+    assert again[0] == first_cpu
+    for _, lock in held[1:] + [again]:
+        lock.close()
+
+
+def test_qemu_and_all_its_threads_run_on_the_claimed_cpu(built):
+    """A started QEMU is pinned, every thread of it, to the CPU it claimed (per-byte UART hand-offs stay on one core)."""
+    import os
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one CPU: QEMU is never pinned")
+    elfs, wire, _ = built
+    with pil.QemuFirmware(elfs["cortex-m3"], "cortex-m3", wire=wire) as q:
+        if q.cpu is None:
+            pytest.skip("every CPU is held by another pinned QEMU (tests running in parallel)")
+        tasks = list(Path(f"/proc/{q.proc.pid}/task").iterdir())
+        allowed = {(t / "status").read_text().split("Cpus_allowed_list:")[1].split()[0] for t in tasks}
+        assert allowed == {str(q.cpu)}
+        assert len(os.sched_getaffinity(0)) > 1, "the harness itself must not stay pinned"

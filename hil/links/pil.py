@@ -63,12 +63,25 @@ frames out of the received bytes (and passes every byte on unchanged);
 ``frame_log=`` (``t_s dir hex`` lines, as :func:`hil.links.read_frame_log`
 reads them).
 
+QEMU runs on one CPU (:func:`claim_cpu`) when it can have one to itself.
+Its cost is not the guest's ~240 instructions a step but the hand-over of
+each UART byte (one a time, 52 a step) between its I/O thread and its CPU
+thread: ~107 context switches a step, most of them wake-ups across cores.
+On one core they are cheaper: for 2,000 lockstep steps of paper-1 QEMU's
+CPU time fell from 3.4 to 2.7 s and the loop from 3.2 to 3.0 s (2 cores,
+shared). Two QEMUs on one core would take twice as long, so each CPU is
+held with a lock file while QEMU runs, and a QEMU that finds every CPU held
+is not pinned. The guest does not see it: ``-icount`` counts instructions,
+not host time.
+
 Every wait is bounded; :meth:`QemuFirmware.stop` always ends QEMU (SIGTERM,
 then SIGKILL) with a bounded wait.
 """
 from __future__ import annotations
 
+import fcntl
 import math
+import os
 import select
 import shutil
 import socket
@@ -80,7 +93,7 @@ import time
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
-from typing import Any, Iterable
+from typing import IO, Any, Iterable
 
 from designer.errors import UserError
 from hil.links.firmware_proc import terminate
@@ -115,6 +128,8 @@ RECV_SIZE = 1 << 16
 """Most bytes taken from the socket in one ``recv``: far more than a step's answer."""
 
 INSTALL_HINT = "apt-get install --no-install-recommends qemu-system-arm"
+CPU_LOCK_NAME = "pipebot-qemu-cpu{}.lock"
+"""Lock file (in the temp folder) held by the QEMU pinned to that CPU (:func:`claim_cpu`)."""
 
 
 class PilError(UserError):
@@ -410,6 +425,59 @@ def _no_delay(port) -> None:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
 
+def claim_cpu(lock_dir: str | Path | None = None) -> tuple[int | None, IO | None]:
+    """A CPU that no other pinned QEMU holds, and the open lock file that holds it.
+
+    Each CPU this process may run on has a lock file; the first one whose
+    ``flock`` is free is taken (non-blocking) and kept until the file is
+    closed, or the process ends (the kernel drops the lock then).
+
+    Parameters
+    ----------
+    lock_dir : path, optional
+        Where the lock files are; the temp folder by default.
+
+    Returns
+    -------
+    (int, file) or (None, None)
+        (None, None) with fewer than 2 CPUs or every CPU held: do not pin.
+    """
+    if not hasattr(os, "sched_setaffinity"):  # Linux only
+        return None, None
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        return None, None
+    folder = Path(lock_dir) if lock_dir else Path(tempfile.gettempdir())
+    for cpu in cpus:
+        try:
+            f = open(folder / CPU_LOCK_NAME.format(cpu), "a")
+        except OSError:
+            return None, None
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return cpu, f
+        except OSError:
+            f.close()
+    return None, None
+
+
+def _popen_on_cpu(cmd: list[str], cpu: int | None, **kw: Any) -> subprocess.Popen:
+    """``Popen(cmd)`` with the child (and every thread it makes) on ``cpu`` (None: anywhere).
+
+    The calling thread's affinity is set for the fork and put back: a child
+    inherits its parent thread's mask (Linux: ``sched_setaffinity(0)`` is
+    the calling thread only), and no ``preexec_fn`` is needed.
+    """
+    if cpu is None:
+        return subprocess.Popen(cmd, **kw)
+    old = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {cpu})
+    try:
+        return subprocess.Popen(cmd, **kw)
+    finally:
+        os.sched_setaffinity(0, old)
+
+
 def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -468,6 +536,8 @@ class QemuFirmware:
         self.hello: Hello | None = None
         self.url: str | None = None
         self._stderr = None
+        self.cpu: int | None = None
+        self._cpu_lock: IO | None = None
 
     # ---- start
     def command(self, tcp_port: int) -> list[str]:
@@ -492,11 +562,13 @@ class QemuFirmware:
         """QEMU started and its port accepting; the port number. Retries a taken port."""
         import serial
 
+        if self._cpu_lock is None:
+            self.cpu, self._cpu_lock = claim_cpu()
         for _ in range(PORT_ATTEMPTS):
             tcp_port = _free_port()
             self._stderr = tempfile.TemporaryFile()
-            self.proc = subprocess.Popen(self.command(tcp_port), stdin=subprocess.DEVNULL,
-                                         stdout=subprocess.DEVNULL, stderr=self._stderr)
+            self.proc = _popen_on_cpu(self.command(tcp_port), self.cpu, stdin=subprocess.DEVNULL,
+                                      stdout=subprocess.DEVNULL, stderr=self._stderr)
             deadline = time.monotonic() + self.start_timeout
             url = f"socket://127.0.0.1:{tcp_port}"
             while True:
@@ -618,6 +690,9 @@ class QemuFirmware:
         if self._stderr is not None:
             self._stderr.close()
             self._stderr = None
+        if self._cpu_lock is not None:
+            self._cpu_lock.close()  # after QEMU ended: the CPU is free again
+            self._cpu_lock, self.cpu = None, None
         return code
 
     def __enter__(self) -> "QemuFirmware":
