@@ -147,11 +147,11 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", plots: str = DEFA
             float_arrays[name] = float_model.run(scenarios.load(name), design)
         art = [f.result() for f in host][0]  # fw-CC/ holds both the host program and the SIL library
         art = replace(art, elf=elf.result().elf) if elf else art
-    progress(f"firmware built with {cc}: {art.host_program}")
+    progress(f"firmware built with {cc}: {_shown(art.host_program)}")
     if missing:
         progress(notes[-1])
     elif art.elf is not None:
-        progress(f"{PIL_CORE} image built: {art.elf}")
+        progress(f"{PIL_CORE} image built: {_shown(art.elf)}")
 
     columns = ["float model", *transports]
     instructions: dict[str, Any] = {}
@@ -396,3 +396,11 @@ def markdown(table: dict[str, Any], design: Design, figure: bool = True) -> str:
     lines += ["", "Metric definitions: hil/results/metrics.py; the claims as checks: hil/robot/scenarios/paper-*.toml;",
               "the paper's inconsistencies and the readings implemented: docs/errata.md.", ""]
     return "\n".join(lines)
+
+
+def _shown(path: Path) -> str:
+    """``path`` relative to the working folder where it is inside it (as the user named the output), else whole."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
