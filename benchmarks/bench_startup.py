@@ -24,13 +24,14 @@ import argparse
 import os
 import platform
 import resource
-import signal
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from hil.links.firmware_proc import terminate
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMEOUT_S = 300.0
@@ -82,12 +83,8 @@ class Variant:
             dt = time.perf_counter() - t0
             if "listening" not in line:
                 raise SystemExit(f"{self.name}: can-hub did not start: {line!r}")
-            proc.send_signal(signal.SIGTERM)
-            proc.wait(timeout=TIMEOUT_S)
         finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait(timeout=TIMEOUT_S)
+            terminate(proc, TIMEOUT_S)  # SIGTERM, then SIGKILL: bounded
         return dt
 
     def measure(self, case: str) -> tuple[float, float]:

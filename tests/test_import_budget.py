@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -19,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from designer.firmware_build import build_firmware
+from hil.links.firmware_proc import terminate
 from pipebot import cli
 
 TIMEOUT_S = 120.0
@@ -99,12 +99,8 @@ def test_a_started_can_hub_imports_the_hub_only(tmp_path):
     try:
         line = proc.stdout.readline()  # bounded: the hub prints it once listening, or exits
         assert line.startswith("can-hub listening on 127.0.0.1:"), line + proc.stderr.read()
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=TIMEOUT_S)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=TIMEOUT_S)
+        terminate(proc, TIMEOUT_S)  # SIGTERM, then SIGKILL: bounded
     r = json.loads(out.read_text())
     assert r["code"] == 0 and "hil.links.can_hub" in r["modules"]
     assert forbidden_in(r["modules"], HEAVY + ("designer.config", "hil.runners", "hil.robot")) == []
