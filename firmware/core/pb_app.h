@@ -17,7 +17,9 @@
  *
  * Control period. In lockstep (PX4 SITL style) a valid WHEELS for step k
  * is the period: the supervisor runs (pb_supervisor.h) and, in RUN, one
- * pb_ctrl_step_q with the latest IMU x_s, these wheel speeds and the latest
+ * PB_CTRL_STEP (pb_control.h: the step specialised to the design, or
+ * pb_ctrl_step_q with CTRL=generic) with the latest IMU x_s, these wheel
+ * speeds and the latest
  * set-point; in realtime pb_app_on_tick is the period, k is the firmware's
  * own tick counter (0, 1, 2, ... modulo 2^16) and WHEELS only updates the
  * inputs. A period answers, in this order:

@@ -37,14 +37,16 @@ framing but with ids the DBC does not use, which the harness ignores:
   error, and so is QEMU exiting.
 - ``0x7E PIL_CYCLES``: before each TORQUE of a period that ran the
   controller, u32 LE = SysTick ticks (the CPU clock) from the read just before
-  ``pb_ctrl_step_q`` to the read just after it, interrupts masked in between.
+  the control step (``PB_CTRL_STEP``: ``pb_ctrl_step_design_q``, or
+  ``pb_ctrl_step_q`` in a CTRL=generic build) to the read just after it,
+  interrupts masked in between.
   QEMU runs with ``-icount shift=N`` (N = :data:`ICOUNT_SHIFT`): every
   instruction advances the virtual clock by exactly 2^N ns, and the SysTick
   counts that clock at 25 MHz (40 ns a tick), so ``instructions =
   round(ticks * 40 / 2^N)`` (:func:`ticks_to_instructions`; exact, because a
   tick is shorter than an instruction: 2^7 ns = 3.2 ticks, and the
   rounding error of a tick count is below one tick). The count covers the
-  instructions from the first SysTick read to the second: pb_ctrl_step_q
+  instructions from the first SysTick read to the second: the step
   itself plus 4 of the wrapper (the first read, reloading and storing the
   5th argument, the call); tests/test_pil.py checks it against an
   instruction trace. Each count is paired with its own step's TORQUE
