@@ -658,3 +658,28 @@ def test_qemu_and_all_its_threads_run_on_the_claimed_cpu(built):
         allowed = {(t / "status").read_text().split("Cpus_allowed_list:")[1].split()[0] for t in tasks}
         assert allowed == {str(q.cpu)}
         assert len(os.sched_getaffinity(0)) > 1, "the harness itself must not stay pinned"
+
+
+def test_a_serial_link_on_a_plain_socket_url_takes_the_whole_burst(tmp_path):
+    """Not only PIL: any ``socket://`` port is read in bursts; the first frame's read leaves nothing
+    behind on the socket (a byte-per-read would leave the second frame there)."""
+    import serial
+
+    from hil.links import serial_link
+
+    wire = _torque_wire(tmp_path)
+    uart = _Uart()
+    try:
+        assert serial_link._plain_socket(uart.port) is uart.port._socket  # noqa: SLF001
+        assert serial_link._plain_socket(pil.CyclePort(uart.port, wire)) is None  # it taps what it reads
+        assert serial_link._plain_socket(serial.serial_for_url("rfc2217://127.0.0.1:1", do_not_open=True)) is None
+        link = SerialLink(uart.port, {c.can_id & 0xFF: c.can_id for c in wire.by_name.values()})
+        stream = _answer(wire, 0, 1846, status=True)
+        uart.peer.sendall(stream)
+        uart.landed(len(stream))
+        assert wire.decode(*link.recv(REPLY_TIMEOUT_S))[0] == "STATUS"
+        with pytest.raises(BlockingIOError):  # every byte was taken in that one read
+            uart.port._socket.recv(1, socket.MSG_PEEK)  # noqa: SLF001
+        assert wire.decode(*link.recv(0.0))[0] == "TORQUE"
+    finally:
+        uart.close()

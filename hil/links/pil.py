@@ -16,7 +16,7 @@ The TCP port has TCP_NODELAY on both ends (QEMU's ``nodelay=on``, and
 :func:`_no_delay` on pyserial's socket): without it a lockstep step takes
 ~48 ms, not under 1 ms. QEMU's UART passes the guest's bytes on one at a
 time, so an answer arrives in pieces; the port is read with
-:func:`read_available` (every byte already there in one ``recv``), not
+:func:`hil.links.serial_link.read_available` (every byte already there in one ``recv``), not
 pyserial's ``read(max(1, in_waiting))``, which on ``socket://`` wakes once
 per byte (benchmarks/bench_pil_link.py: the harness beside a minimal loop
 on the same link). QEMU is given ``tcp:127.0.0.1:PORT,server=on,wait=off`` with a
@@ -84,7 +84,6 @@ from __future__ import annotations
 import fcntl
 import math
 import os
-import select
 import shutil
 import socket
 import statistics
@@ -101,7 +100,7 @@ from designer.errors import UserError
 from hil.links.firmware_proc import terminate
 from hil.links.framing import Frame, FrameParser, encode_frame
 from hil.links.link import LinkError
-from hil.links.serial_link import read_frame_log
+from hil.links.serial_link import read_available, read_frame_log, write_all
 
 QEMU = "qemu-system-arm"
 MACHINES = {"cortex-m3": "mps2-an385", "cortex-m4": "mps2-an386"}
@@ -126,8 +125,6 @@ HELLO_TIMEOUT_S = 3.0
 """Longest wait for the firmware's answer to PIL_HELLO."""
 STOP_TIMEOUT_S = 2.0
 PORT_ATTEMPTS = 3
-RECV_SIZE = 1 << 16
-"""Most bytes taken from the socket in one ``recv``: far more than a step's answer."""
 
 INSTALL_HINT = "apt-get install --no-install-recommends qemu-system-arm"
 CPU_LOCK_NAME = "pipebot-qemu-cpu{}.lock"
@@ -177,77 +174,6 @@ def fault_message(frame: Frame) -> str:
     if frame.msg_id == PIL_FAULT_ID:
         return f"the firmware took a HardFault at pc=0x{a:08x} (CFSR=0x{b:08x}) and stopped"
     return f"the firmware took unexpected exception {a & 0x1FF} at pc=0x{b:08x} and stopped"
-
-
-def read_available(port, timeout: float) -> bytes:
-    """Every byte that has arrived on ``port``, waiting up to ``timeout`` s for the first.
-
-    QEMU's CMSDK UART hands the chardev one byte per guest store, so on the
-    TCP socket a step's answer (PIL_CYCLES + TORQUE, 24 bytes) arrives in
-    pieces. pyserial's ``socket://`` cannot take "what is there": its
-    ``in_waiting`` is a ``select`` that says 0 or 1, and ``read(n)`` returns
-    only at n bytes or at the timeout, so ``read(max(1, in_waiting))`` wakes
-    once per byte (three system calls each; ~26 reads a step). Here, on the
-    socket pyserial keeps (``_socket``, non-blocking since it connected): one
-    ``recv`` of everything already there, else one bounded ``select`` and one
-    ``recv``. Any other port (a tty, a pty, a test double) is read as
-    :class:`hil.links.SerialLink` always read it.
-
-    Parameters
-    ----------
-    port : serial.Serial or compatible
-        A pyserial port; ``socket://`` ones take the fast path.
-    timeout : float
-        Longest wait for the first byte, in seconds (0: do not wait).
-
-    Returns
-    -------
-    bytes
-        b"" when nothing came within ``timeout``.
-
-    Raises
-    ------
-    LinkError
-        The peer (QEMU) closed the connection.
-    OSError
-        The socket failed (as pyserial's ``SerialException``, an OSError).
-    """
-    sock = getattr(port, "_socket", None)
-    if not isinstance(sock, socket.socket):
-        port.timeout = max(0.0, timeout)
-        return port.read(max(1, port.in_waiting))
-    deadline = time.monotonic() + timeout
-    while True:
-        try:
-            data = sock.recv(RECV_SIZE)
-            break
-        except BlockingIOError:
-            left = deadline - time.monotonic()
-            if left <= 0 or not select.select([sock], [], [], left)[0]:
-                return b""
-    if not data:
-        raise LinkError(f"{QEMU} closed the serial connection (the firmware's UART)")
-    return data
-
-
-def write_all(port, data: bytes) -> None:
-    """Write ``data`` to ``port``: one ``send`` on a ``socket://`` port, pyserial's write otherwise.
-
-    pyserial's socket ``write`` follows every ``send`` with a ``select`` for
-    writability even when all was sent; a step's 28 bytes always fit the
-    socket's buffer, so one ``send`` is the whole write. Whatever a ``send``
-    leaves (a full buffer) goes through pyserial's write, bounded by its
-    ``write_timeout``.
-    """
-    sock = getattr(port, "_socket", None)
-    sent = 0
-    if isinstance(sock, socket.socket):
-        try:
-            sent = sock.send(data)
-        except BlockingIOError:
-            sent = 0
-    if sent < len(data):
-        port.write(data[sent:])
 
 
 class CycleCollector:

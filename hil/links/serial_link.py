@@ -2,11 +2,100 @@
 from __future__ import annotations
 
 import collections
+import select
+import socket
 import time
 from pathlib import Path
 
 from hil.links.framing import FrameParser, encode_frame
 from hil.links.link import LinkError, Msg
+
+RECV_SIZE = 1 << 16
+"""Most bytes taken from a socket in one ``recv``: far more than a step's answer."""
+
+
+def _plain_socket(port) -> socket.socket | None:
+    """The TCP socket under a pyserial ``socket://`` port; None for any other port.
+
+    Only pyserial's plain socket handler: an ``rfc2217://`` port also keeps a
+    ``_socket``, but its reader thread owns it (telnet negotiation).
+    """
+    if type(port).__module__ != "serial.urlhandler.protocol_socket":
+        return None
+    sock = getattr(port, "_socket", None)
+    return sock if isinstance(sock, socket.socket) else None
+
+
+def read_available(port, timeout: float) -> bytes:
+    """Every byte that has arrived on ``port``, waiting up to ``timeout`` s for the first.
+
+    A peer that writes byte by byte (QEMU's CMSDK UART hands its chardev one
+    byte per guest store) delivers a step's answer in pieces. pyserial's
+    ``socket://`` cannot take "what is there": its
+    ``in_waiting`` is a ``select`` that says 0 or 1, and ``read(n)`` returns
+    only at n bytes or at the timeout, so ``read(max(1, in_waiting))`` wakes
+    once per byte (three system calls each; ~26 reads a step). Here, on the
+    socket pyserial keeps (``_socket``, non-blocking since it connected): one
+    ``recv`` of everything already there, else one bounded ``select`` and one
+    ``recv``. Any other port (a tty, a pty, rfc2217://, a wrapper such as
+    :class:`hil.links.pil.CyclePort`) is read with ``read(max(1, in_waiting))``.
+
+    Parameters
+    ----------
+    port : serial.Serial or compatible
+        A pyserial port; ``socket://`` ones take the fast path.
+    timeout : float
+        Longest wait for the first byte, in seconds (0: do not wait).
+
+    Returns
+    -------
+    bytes
+        b"" when nothing came within ``timeout``.
+
+    Raises
+    ------
+    LinkError
+        The peer (QEMU, a serial server) closed the connection.
+    OSError
+        The socket failed (as pyserial's ``SerialException``, an OSError).
+    """
+    sock = _plain_socket(port)
+    if sock is None:
+        port.timeout = max(0.0, timeout)
+        return port.read(max(1, port.in_waiting))
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            data = sock.recv(RECV_SIZE)
+            break
+        except BlockingIOError:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([sock], [], [], left)[0]:
+                return b""
+    if not data:
+        raise LinkError("the other end closed the serial connection (socket://)")
+    return data
+
+
+def write_all(port, data: bytes) -> None:
+    """Write ``data`` to ``port``: one ``send`` on a ``socket://`` port, pyserial's write otherwise.
+
+    pyserial's socket ``write`` follows every ``send`` with a ``select`` for
+    writability even when all was sent; a step's 28 bytes always fit the
+    socket's buffer, so one ``send`` is the whole write. Whatever a ``send``
+    leaves (a full buffer) goes through pyserial's write, bounded by its
+    ``write_timeout``.
+    """
+    sock = _plain_socket(port)
+    sent = 0
+    if sock is not None:
+        try:
+            sent = sock.send(data)
+        except BlockingIOError:
+            sent = 0
+    if sent < len(data):
+        port.write(data[sent:])
+
 
 
 class SerialLink:
@@ -30,9 +119,9 @@ class SerialLink:
 
     def __init__(self, port, can_id_of_serial: dict[int, int], frame_log: Path | None = None) -> None:
         self._port = port
-        # A port that can hand over every byte already there (hil.links.pil.CyclePort) is read that
-        # way; any other (tty, pty, socket://) with read(max(1, in_waiting)).
-        self._read_available = getattr(port, "read_available", None)
+        # A wrapper that taps what it reads (hil.links.pil.CyclePort) reads in its own way;
+        # any other port through read_available (whole bursts on socket://)
+        self._read_available = getattr(port, "read_available", None) or (lambda t: read_available(port, t))
         self._ids = can_id_of_serial
         self._parser = FrameParser()
         self._rx: collections.deque[Msg] = collections.deque()
@@ -56,7 +145,7 @@ class SerialLink:
         if self._out:
             data, self._out = bytes(self._out), bytearray()
             try:
-                self._port.write(data)
+                write_all(self._port, data)
             except OSError as exc:
                 raise LinkError(f"serial write failed: {exc}") from None
 
@@ -68,11 +157,7 @@ class SerialLink:
             if left <= 0:
                 return None
             try:
-                if self._read_available is not None:  # PIL's socket: whole bursts, not a byte per wake-up
-                    chunk = self._read_available(left)
-                else:
-                    self._port.timeout = left
-                    chunk = self._port.read(max(1, self._port.in_waiting))
+                chunk = self._read_available(left)
             except OSError as exc:
                 raise LinkError(f"serial read failed: {exc}") from None
             if not chunk:
