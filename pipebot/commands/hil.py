@@ -30,7 +30,7 @@ def add_transport_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("hil", help="run a scenario against the firmware (sil, serial or CAN) and check it")
+    p = sub.add_parser("hil", help="run a scenario against the firmware (sil, serial, can or pil) and check it")
     p.add_argument("--scenario", default="paper-3", help="built-in name (paper-1..3) or a TOML file (default paper-3)")
     p.add_argument("--transport", choices=("sil", "serial", "can", "pil"), default="sil",
                    help="pil: the Cortex-M image in QEMU over its emulated UART")
