@@ -343,19 +343,18 @@ BAD_INPUT = [
     b"< open vcan1 >",                      # already open
     b"hello world\n",                       # no brackets at all
     b"< send 123 1 \xff >",                 # not ASCII
-    b"<" + b"x" * 3000,                     # never ends: discarded at MAX_COMMAND
-    b" still the same bad command > ",      # ... its tail is not counted again
 ]
+# An element that reaches MAX_COMMAND bytes costs its sender the connection:
+# tests/test_can_hub_hostile.py.
 
 
 def test_malformed_input_is_dropped_counted_and_disturbs_nobody(hub, open_bus, raw_client):
     a, b = open_bus(), open_bus()
     bad = raw_client().handshake()
     assert hub.wait_for_listeners("vcan0", 3)
-    for i, junk in enumerate(BAD_INPUT[:-1]):
+    for i, junk in enumerate(BAD_INPUT):
         bad.send(junk)
         assert hub.wait_until(lambda s: s.errors == i + 1, timeout=5.0), (junk, hub.stats())
-    bad.send(BAD_INPUT[-1])
     bad.send("< send 321 1 77 >")             # a good command after all that
     (m,) = recv_all(b, 1, timeout=5.0)
     assert same_frame(m, 0x321, b"\x77", False)
@@ -368,7 +367,7 @@ def test_malformed_input_is_dropped_counted_and_disturbs_nobody(hub, open_bus, r
     # which python-can would take for an error frame and fail to parse)
     assert re.fullmatch(r"< frame 010 \d+\.\d{6} 01 >", bad.element(5.0) or "")
     s = hub.stats()
-    assert s.errors == len(BAD_INPUT) - 1
+    assert s.errors == len(BAD_INPUT) and s.disconnected == {}
     assert s.clients == 3 and s.frames_received == 2
     assert "vcan0" in s.listeners and s.last_error
     assert a.recv(timeout=0.2) is None and b.recv(timeout=0.2) is None
@@ -461,10 +460,10 @@ def test_stop_closes_every_client_within_its_bound():
 
 
 def test_max_clients_is_a_bound_not_a_crash():
+    """Past the cap with every client on a channel, a newcomer is refused (evictions:
+    tests/test_can_hub_hostile.py)."""
     with CanHub(HOST, 0, max_clients=2) as hub:
-        a, b = RawClient(hub), RawClient(hub)
-        a.expect("< hi >")
-        b.expect("< hi >")
+        a, b = RawClient(hub).handshake(), RawClient(hub).handshake()
         c = RawClient(hub)
         c.sock.settimeout(5.0)
         assert c.sock.recv(100) == b""

@@ -17,10 +17,10 @@ from hypothesis import given, strategies as st
 
 from hil.links.can_hub.bus import Bus
 from hil.links.can_hub.client import BCM, NOBUS, RAW, Client
-from hil.links.can_hub.protocol import (CLASSIC_LENGTHS, FD_LENGTHS, MAX_COMMAND, Bcmmode, Echo,
-                                        ElementReader, FdSend, Malformed, Open, Rawmode, Send,
-                                        command_tokens, frame_element, id_text, parse_command,
-                                        parse_data, parse_id, timestamp_text)
+from hil.links.can_hub.protocol import (CLASSIC_LENGTHS, FD_LENGTHS, MAX_COMMAND, OVERLONG, Bcmmode,
+                                        Echo, ElementReader, FdSend, Malformed, Open, Overlong,
+                                        Rawmode, Send, command_tokens, frame_element, id_text,
+                                        parse_command, parse_data, parse_id, timestamp_text)
 
 NS = 1_712_345_678_123_456_789  # a Unix time in ns: 1712345678.123456 once truncated to us
 
@@ -107,7 +107,8 @@ def test_command_tokens_refuses_empty_and_non_ascii_bodies(body, why):
     (b" fdsend 123 0 9 1 2 3 4 5 6 7 8 9 ", "length 9 not allowed"),
     (b" send 123 9 1 2 3 4 5 6 7 8 9 ", "length 9 not allowed"),
     (b" open ", "open needs one channel name"), (b" open a b ", "open needs one channel name"),
-    (b" open " + b"x" * 65 + b" ", "at most 64 characters"),
+    (b" open " + b"x" * 65 + b" ", "at most 64 printable characters"),
+    (b" open vcan\x000 ", "printable"),                 # no NUL or escape into logs (a fuzz find)
 ])
 def test_parse_command_refuses_malformed_commands(body, why):
     with pytest.raises(Malformed, match=why):
@@ -162,9 +163,20 @@ def test_bytes_outside_elements_are_reported_as_garbage_in_stream_order():
 def test_an_overlong_element_is_reported_once_and_its_tail_skipped():
     r = ElementReader()
     assert r.feed(b"<" + b"x" * (MAX_COMMAND - 1)) == []  # MAX_COMMAND bytes kept: still waiting
-    assert r.feed(b"x") == [f"command longer than {MAX_COMMAND} bytes without '>'"]
+    assert r.feed(b"x") == [OVERLONG] and isinstance(OVERLONG, Overlong)
+    assert r.pending == 0
     assert r.feed(b"y" * 5000) == []                      # the tail: not reported again
     assert r.feed(b" the end > < echo >") == [b" echo "]
+
+
+def test_an_overlong_element_is_overlong_even_when_it_arrives_whole():
+    """Whether an element is too long must not depend on how the reads cut it."""
+    r = ElementReader()
+    assert r.feed(b"<" + b"x" * (MAX_COMMAND - 1) + b">") == [b"x" * (MAX_COMMAND - 1)]
+    assert r.feed(b"<" + b"x" * MAX_COMMAND + b">< echo >") == [OVERLONG, b" echo "]
+    # cut short by a new '<': two overlong runs, as when they arrive one read each
+    assert r.feed(b"<" + b"a" * MAX_COMMAND + b"<" + b"b" * MAX_COMMAND + b"< echo >") == \
+        [OVERLONG, OVERLONG, b" echo "]
 
 
 def test_after_an_overlong_element_a_new_one_may_begin_before_the_old_ones_end():

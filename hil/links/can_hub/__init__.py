@@ -43,12 +43,33 @@ Behaviour, and where it differs from a real socketcand
   single ``recv(256)`` and requires it to be exactly ``< ok >``: a frame that
   arrives in the same read breaks its constructor. Real socketcand has that
   race; the hub closes it. It costs at most ``rawmode_grace`` once, at start.
-- Bounded: at most ``max_clients`` connections (more are closed at once and
-  counted in :attr:`HubStats.rejected`); an incomplete command longer than
-  :data:`MAX_COMMAND` bytes is discarded and counted; a client that does not
-  read loses frames once ``out_limit`` bytes are queued for it (counted in
-  :attr:`HubStats.frames_dropped`, like a socket receive-queue overflow) and
-  never slows the bus down for the others.
+- Hostile or broken clients cost themselves, never the hub or the bus
+  (docs/can-hub.md has the figures):
+
+  - a client is served at most :data:`~hil.links.can_hub.server.TURN_BYTES`
+    (4 KiB) per turn of the loop, round robin, so a flood of bytes from one
+    client delays the others' frames by a bounded time;
+  - an element that reaches :data:`MAX_COMMAND` bytes without its ``>``, or
+    more than :data:`~hil.links.can_hub.server.MAX_ERRORS_PER_S` (64)
+    malformed elements in one second, closes that client's connection;
+  - a connection that has not sent ``< open CHANNEL >`` within
+    ``handshake_timeout`` (5 s) is closed; at ``max_clients`` (64) open
+    connections a new one closes the oldest that has not opened a channel
+    yet, and is refused only if every one has (then counted in
+    :attr:`HubStats.rejected`), so idle connections cannot lock a bus node
+    out. A local process that opens a channel on 64 connections still can:
+    the cap is what bounds the hub's memory;
+  - a client that does not read loses the newest frames once ``out_limit``
+    bytes (256 KiB) are queued for it, beside a kernel send buffer fixed at
+    :data:`~hil.links.can_hub.server.SNDBUF` (counted in
+    :attr:`HubStats.frames_dropped` and :attr:`ClientInfo.dropped`, like a
+    SocketCAN receive-queue overflow); it stays connected, gets the frames
+    that come once it reads again, and never slows the bus for the others;
+  - an exception while serving one client (a bug) is logged with its
+    traceback and closes that client only.
+
+  Every connection the hub closes is counted by reason in
+  :attr:`HubStats.disconnected`; ``pipebot can-hub`` prints them when it stops.
 - Every accepted socket has ``TCP_NODELAY``. Clients should set it too
   (python-can: ``can.Bus(interface="socketcand", ..., tcp_tune=True)``; C:
   ``setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, ...)``).

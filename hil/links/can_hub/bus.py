@@ -54,8 +54,9 @@ class Bus:
         """Queue ``frame`` to every receiver on the sender's channel but the sender.
 
         Stamped with the wall clock now (the instant the hub read it). A
-        receiver whose queue is full loses the frame (counted), like a full
-        socket receive queue, and never slows the others.
+        receiver whose queue is full loses this frame, the newest (counted
+        in :attr:`frames_dropped` and its ``dropped``), as a full SocketCAN
+        receive queue drops it; it stays connected, and never slows the others.
 
         Returns
         -------
@@ -76,4 +77,5 @@ class Bus:
                 got.append(receiver)
             else:
                 self.frames_dropped += 1
+                receiver.dropped += 1
         return got

@@ -33,12 +33,16 @@ class Client:
         Its number, counting from 1 in order of connection (for its name).
     out_limit : int
         Most bytes kept queued for it; more are refused by :meth:`queue`.
+    now : float
+        When it connected (monotonic seconds): its handshake deadline counts from it.
     """
 
     __slots__ = ("sock", "peer", "name", "state", "channel", "reader", "out", "out_limit",
-                 "hold_until", "want_write", "errors")
+                 "hold_until", "want_write", "errors", "dropped", "connected_at", "_window",
+                 "_window_errors")
 
-    def __init__(self, sock: socket.socket, peer: tuple, number: int, out_limit: int) -> None:
+    def __init__(self, sock: socket.socket, peer: tuple, number: int, out_limit: int,
+                 now: float = 0.0) -> None:
         self.sock = sock
         self.peer = peer
         self.name = f"client {number} ({peer[0]}:{peer[1]})"
@@ -50,6 +54,24 @@ class Client:
         self.hold_until: float | None = None  # frames to it are held until then (monotonic s)
         self.want_write = False               # registered for EVENT_WRITE
         self.errors = 0
+        self.dropped = 0                      # frames not queued to it: its queue was full
+        self.connected_at = now
+        self._window = now                    # start of the second its errors are counted in
+        self._window_errors = 0
+
+    def count_error(self, now: float) -> int:
+        """Count one malformed element at ``now`` (monotonic s).
+
+        Returns
+        -------
+        int
+            The client's errors in the current one-second window, this one included.
+        """
+        self.errors += 1
+        if now - self._window >= 1.0:
+            self._window, self._window_errors = now, 0
+        self._window_errors += 1
+        return self._window_errors
 
     @property
     def closed(self) -> bool:

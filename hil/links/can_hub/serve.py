@@ -92,8 +92,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"can-hub: serving stopped unexpectedly; last error: {s.last_error}",
               file=sys.stderr, flush=True)
         return 1
+    closed = "".join(f", {why} {n}" for why, n in sorted(s.disconnected.items()))
     print(f"can-hub stopped: {s.clients_total} clients, {s.frames_received} frames received, "
-          f"{s.frames_relayed} relayed, {s.frames_dropped} dropped, {s.errors} errors",
+          f"{s.frames_relayed} relayed, {s.frames_dropped} dropped, {s.errors} errors; "
+          f"closed by the hub: {sum(s.disconnected.values())}{closed}, refused {s.rejected}",
           file=sys.stderr, flush=True)
     return 0
 

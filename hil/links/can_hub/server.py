@@ -23,14 +23,48 @@ from collections.abc import Callable
 
 from hil.links.can_hub.bus import Bus
 from hil.links.can_hub.client import Client
+from hil.links.can_hub.client import NOBUS, RAW
 from hil.links.can_hub.protocol import (ECHO, HI, OK, Bcmmode, Echo, FdSend, Malformed, Open,
-                                        Rawmode, Send)
+                                        Overlong, Rawmode, Send)
 from hil.links.can_hub.stats import ClientInfo, HubStats
 
 log = logging.getLogger("hil.links.can_hub")
 
-_RECV_SIZE = 65536
+TURN_BYTES = 4096
+"""Most bytes read and parsed from one client in one turn of the serving loop.
+
+A client with more waiting gets its next turn after every other ready client
+has had one (round robin), so one client's flood of bytes, valid or junk,
+delays the others by at most the time it takes to parse this many bytes (about
+100 frames) per turn. What it has not been read yet waits in its socket: TCP
+slows the sender down, the hub's memory does not grow.
+"""
+SNDBUF = 1 << 16
+"""The kernel send buffer asked for each client's socket (``SO_SNDBUF``; Linux doubles it).
+
+Fixed rather than auto-tuned (up to ``tcp_wmem``'s 4 MiB a socket), so that what a
+client that does not read holds, in the kernel and in the hub, is bounded by
+about ``2 * SNDBUF + out_limit``; 128 KiB is about 3,000 frames, far more than a
+client that reads ever has in flight on loopback.
+"""
+MAX_ERRORS_PER_S = 64
+"""Malformed elements a client may send in one second; one more closes its connection."""
 _LOGGED_ERRORS_PER_CLIENT = 5
+_WARNINGS_PER_S = 20  # over all clients: clients that reconnect must not flood the log
+
+OVERLONG = "overlong element"
+"""Why the hub closed a connection (the keys of :attr:`HubStats.disconnected`): an element
+reached :data:`~hil.links.can_hub.protocol.MAX_COMMAND` bytes without its ``>``."""
+TOO_MANY_ERRORS = "too many errors"
+"""More than :data:`MAX_ERRORS_PER_S` malformed elements in one second."""
+HANDSHAKE_TIMEOUT = "handshake timeout"
+"""No ``< open CHANNEL >`` within ``handshake_timeout`` seconds of connecting."""
+EVICTED = "evicted"
+"""Still before ``open`` when a new connection came and ``max_clients`` were open: the
+oldest such connection makes room."""
+INTERNAL_ERROR = "internal error"
+"""Serving this client raised an exception (a bug in the hub, logged with its traceback):
+the client is closed, the hub goes on serving the others."""
 
 
 class CanHub:
@@ -43,12 +77,31 @@ class CanHub:
     port : int
         TCP port; ``0`` picks a free one (read it from :attr:`port`).
     max_clients : int
-        Most connections open at once; more are closed on accept.
+        Most connections open at once. A new one beyond it closes the oldest
+        connection that has not opened a channel yet (counted as
+        :data:`EVICTED`); if every one has, the new one is closed at once
+        (counted in :attr:`HubStats.rejected`).
     out_limit : int
-        Most bytes queued for one client before frames to it are dropped.
+        Most bytes queued for one client. A frame that does not fit is not
+        queued to that client (the newest is dropped, as a full SocketCAN
+        receive queue drops it), counted in :attr:`HubStats.frames_dropped`
+        and :attr:`ClientInfo.dropped`; the client stays connected and gets
+        the frames that come once its queue has room. The default, 256 KiB,
+        is about 6,500 frames, a second and more of the harness's traffic.
     rawmode_grace : float
         Seconds frames are held for a client that just entered rawmode (see
         the package notes); ``0`` disables the hold.
+    handshake_timeout : float
+        Seconds a connection may stay without ``< open CHANNEL >``; then it
+        is closed (counted as :data:`HANDSHAKE_TIMEOUT`).
+
+    Notes
+    -----
+    Memory is bounded by the limits: per connection at most ``out_limit``
+    bytes queued, :data:`~hil.links.can_hub.protocol.MAX_COMMAND` bytes of an
+    unfinished element and one turn's :data:`TURN_BYTES`, for at most
+    ``max_clients`` connections (16 MiB of queues with the defaults), and
+    in the kernel, a send buffer of :data:`SNDBUF` (doubled) per connection.
 
     Examples
     --------
@@ -58,16 +111,19 @@ class CanHub:
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0, *, max_clients: int = 64,
-                 out_limit: int = 1 << 20, rawmode_grace: float = 0.1) -> None:
+                 out_limit: int = 1 << 18, rawmode_grace: float = 0.1,
+                 handshake_timeout: float = 5.0) -> None:
         if not 0 <= port <= 65535:
             raise ValueError(f"port {port} out of range 0..65535")
-        if max_clients < 1 or out_limit < 64 or rawmode_grace < 0:
-            raise ValueError("max_clients >= 1, out_limit >= 64 and rawmode_grace >= 0 required")
+        if max_clients < 1 or out_limit < 64 or rawmode_grace < 0 or not handshake_timeout > 0:
+            raise ValueError("max_clients >= 1, out_limit >= 64, rawmode_grace >= 0 and "
+                             "handshake_timeout > 0 required")
         self._host = host
         self._req_port = port
         self._max_clients = max_clients
         self._out_limit = out_limit
         self._grace = rawmode_grace
+        self._handshake_timeout = handshake_timeout
         self._listener: socket.socket | None = None
         self._address: tuple[str, int] | None = None
         self._sel: selectors.BaseSelector | None = None
@@ -80,12 +136,17 @@ class CanHub:
         self._cond = threading.Condition()
         self._clients: dict[int, Client] = {}  # by fileno
         self._bus = Bus()
-        self._held: list[Client] = []
+        # Both by id(client), in insertion order; a client is in each at most once.
+        self._held: dict[int, Client] = {}     # in its rawmode grace: hold_until is set
+        self._pending: dict[int, Client] = {}  # not opened yet: oldest (first deadline) first
         # counters: written by the loop thread only
         self._n_total = 0
         self._n_errors = 0
         self._n_rejected = 0
+        self._disconnected: dict[str, int] = {}
         self._last_error: str | None = None
+        self._warn_window = 0.0
+        self._warnings = 0
 
     # ---- public ------------------------------------------------------------
 
@@ -184,11 +245,14 @@ class CanHub:
             flow may be from slightly different instants.
         """
         bus = self._bus
-        return HubStats(clients=len(self._clients), clients_total=self._n_total,
+        clients = list(self._clients.values())
+        return HubStats(clients=len(clients), clients_total=self._n_total,
                         listeners=bus.listeners(), frames_received=bus.frames_received,
                         frames_relayed=bus.frames_relayed, frames_dropped=bus.frames_dropped,
                         errors=self._n_errors, rejected=self._n_rejected,
-                        last_error=self._last_error)
+                        last_error=self._last_error, disconnected=dict(self._disconnected),
+                        queued=sum(len(c.out) for c in clients),
+                        buffered=sum(c.reader.pending for c in clients))
 
     def clients(self) -> list[ClientInfo]:
         """Return what the hub knows about each open connection, oldest first.
@@ -198,7 +262,8 @@ class CanHub:
         list of ClientInfo
             One entry per open connection.
         """
-        return [ClientInfo(c.name, tuple(c.peer[:2]), c.state, c.channel, len(c.out), c.errors)
+        return [ClientInfo(c.name, tuple(c.peer[:2]), c.state, c.channel, len(c.out), c.errors,
+                           c.dropped, c.reader.pending)
                 for c in list(self._clients.values())]
 
     def wait_for_listeners(self, channel: str, count: int = 1, timeout: float = 5.0) -> bool:
@@ -271,10 +336,7 @@ class CanHub:
         self._running.set()
         try:
             while not self._stopping:
-                timeout = None
-                if self._held:
-                    timeout = max(0.0, min(c.hold_until for c in self._held) - time.monotonic())
-                for key, mask in self._sel.select(timeout):
+                for key, mask in self._sel.select(self._next_timeout()):
                     client = key.data
                     if client is None:
                         if key.fileobj is self._listener:
@@ -284,12 +346,15 @@ class CanHub:
                         continue
                     if client.closed:
                         continue  # closed earlier in this batch
-                    if mask & selectors.EVENT_READ:
-                        self._on_readable(client)
-                    if mask & selectors.EVENT_WRITE and not client.closed:
-                        self._flush(client)
-                if self._held:
-                    self._release_due_holds()
+                    try:
+                        if mask & selectors.EVENT_READ:
+                            self._on_readable(client)
+                        if mask & selectors.EVENT_WRITE and not client.closed:
+                            self._flush(client)
+                    except Exception:  # a bug: it costs this client, never the bus
+                        log.exception("can-hub: internal error serving %s", client.name)
+                        self._disconnect(client, INTERNAL_ERROR)
+                self._run_timers()
         except Exception:  # pragma: no cover - a bug; keep it visible, shut down cleanly
             log.exception("can-hub serving loop failed")
         finally:
@@ -326,21 +391,25 @@ class CanHub:
             except OSError as exc:  # e.g. EMFILE: keep serving the others
                 log.warning("can-hub: accept failed: %s", exc)
                 return
+            if len(self._clients) >= self._max_clients and self._pending:
+                self._disconnect(next(iter(self._pending.values())), EVICTED)
             if len(self._clients) >= self._max_clients:
                 self._n_rejected += 1
-                log.warning("can-hub: refusing %s:%s, %d clients open", peer[0], peer[1],
-                            len(self._clients))
+                log.log(self._level(logging.WARNING), "can-hub: refusing %s:%s, %d clients open",
+                        peer[0], peer[1], len(self._clients))
                 sock.close()
                 continue
             try:
                 sock.setblocking(False)
                 sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SNDBUF)
             except OSError:
                 sock.close()
                 continue
             self._n_total += 1
-            client = Client(sock, peer, self._n_total, self._out_limit)
+            client = Client(sock, peer, self._n_total, self._out_limit, time.monotonic())
             self._clients[sock.fileno()] = client
+            self._pending[id(client)] = client
             self._sel.register(sock, selectors.EVENT_READ, client)
             log.debug("can-hub: %s connected", client.name)
             client.queue(HI)
@@ -349,7 +418,7 @@ class CanHub:
 
     def _on_readable(self, client: Client) -> None:
         try:
-            chunk = client.sock.recv(_RECV_SIZE)
+            chunk = client.sock.recv(TURN_BYTES)
         except (BlockingIOError, InterruptedError):
             return
         except OSError as exc:
@@ -361,11 +430,14 @@ class CanHub:
         if client.hold_until is not None:
             self._release_hold(client)  # it sent something: its handshake is over
         touched: dict[int, Client] = {id(client): client}
-        for item in client.reader.feed(chunk):
-            if isinstance(item, str):
+        for item in client.reader.items(chunk):  # stops early once the client is closed
+            if isinstance(item, Overlong):  # not a command, whatever follows: cut it off
                 self._error(client, item)
-                continue
-            self._command(client, item, touched)
+                self._disconnect(client, OVERLONG)
+            elif isinstance(item, str):
+                self._error(client, item)
+            else:
+                self._command(client, item, touched)
             if client.closed:
                 break  # the rest of its input goes with it; what it sent still goes out
         for receiver in touched.values():
@@ -373,11 +445,16 @@ class CanHub:
                 self._flush(receiver)
 
     def _command(self, client: Client, body: bytes, touched: dict[int, Client]) -> None:
+        if client.hold_until is not None:
+            self._release_hold(client)  # it sent something: its handshake is over
+        was = client.state
         try:
             cmd = client.command(body)
         except Malformed as exc:
             self._error(client, str(exc))
             return
+        if was == NOBUS and client.state != NOBUS:
+            self._pending.pop(id(client), None)
         if isinstance(cmd, (Send, FdSend)):
             for receiver in self._bus.deliver(client, cmd):
                 touched[id(receiver)] = receiver
@@ -387,12 +464,14 @@ class CanHub:
             client.queue(OK)
             log.debug("can-hub: %s opened %s", client.name, client.channel)
         elif isinstance(cmd, Rawmode):
-            self._bus.join(client)
             client.queue(OK)
+            if was == RAW:  # already receiving: answered, nothing else changes
+                return
+            self._bus.join(client)
             self._flush(client)  # the ok goes out now; frames after it may be held
             if self._grace > 0 and not client.closed:
                 client.hold_until = time.monotonic() + self._grace
-                self._held.append(client)
+                self._held[id(client)] = client
             self._notify()
         elif isinstance(cmd, Bcmmode):
             self._bus.leave(client)
@@ -421,15 +500,28 @@ class CanHub:
 
     def _release_hold(self, client: Client) -> None:
         client.hold_until = None
-        if client in self._held:
-            self._held.remove(client)
+        self._held.pop(id(client), None)
 
-    def _release_due_holds(self) -> None:
+    def _next_timeout(self) -> float | None:
+        """Seconds until the next hold ends or handshake deadline passes; None if there is none."""
+        deadlines = [c.hold_until for c in self._held.values() if c.hold_until is not None]
+        for client in self._pending.values():  # the oldest has the first deadline
+            deadlines.append(client.connected_at + self._handshake_timeout)
+            break
+        return max(0.0, min(deadlines) - time.monotonic()) if deadlines else None
+
+    def _run_timers(self) -> None:
         now = time.monotonic()
-        for client in [c for c in self._held if c.hold_until is not None and c.hold_until <= now]:
+        for client in [c for c in self._held.values()
+                       if c.hold_until is None or c.hold_until <= now]:
             self._release_hold(client)
             if not client.closed:
                 self._flush(client)
+        while self._pending:
+            client = next(iter(self._pending.values()))
+            if client.connected_at + self._handshake_timeout > now:
+                break
+            self._disconnect(client, HANDSHAKE_TIMEOUT)
 
     def _close(self, client: Client, why: str) -> None:
         if client.closed:
@@ -437,6 +529,7 @@ class CanHub:
         log.debug("can-hub: %s closed: %s", client.name, why)
         self._bus.leave(client)
         self._release_hold(client)
+        self._pending.pop(id(client), None)
         self._clients.pop(client.sock.fileno(), None)
         if self._sel is not None:
             try:
@@ -449,9 +542,30 @@ class CanHub:
             pass
         self._notify()
 
+    def _disconnect(self, client: Client, reason: str) -> None:
+        """Close ``client`` for ``reason`` (one of the module's reasons), counted."""
+        if client.closed:
+            return
+        self._disconnected[reason] = self._disconnected.get(reason, 0) + 1
+        self._last_error = f"{client.name}: closed: {reason}"
+        log.log(self._level(logging.WARNING), "can-hub: closed %s: %s", client.name, reason)
+        self._close(client, reason)
+
+    def _level(self, level: int) -> int:
+        """``level``, or DEBUG once :data:`_WARNINGS_PER_S` warnings were logged this second."""
+        now = time.monotonic()
+        if now - self._warn_window >= 1.0:
+            self._warn_window, self._warnings = now, 0
+        self._warnings += 1
+        return level if self._warnings <= _WARNINGS_PER_S else logging.DEBUG
+
     def _error(self, client: Client, what: str) -> None:
         self._n_errors += 1
-        client.errors += 1
+        in_window = client.count_error(time.monotonic())
         self._last_error = f"{client.name}: {what}"
-        level = logging.WARNING if client.errors <= _LOGGED_ERRORS_PER_CLIENT else logging.DEBUG
+        level = logging.DEBUG
+        if client.errors <= _LOGGED_ERRORS_PER_CLIENT:
+            level = self._level(logging.WARNING)
         log.log(level, "can-hub: dropped from %s: %s", client.name, what)
+        if in_window > MAX_ERRORS_PER_S:
+            self._disconnect(client, TOO_MANY_ERRORS)

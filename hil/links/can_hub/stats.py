@@ -25,9 +25,21 @@ class HubStats:
     errors : int
         Malformed commands and garbage dropped.
     rejected : int
-        Connections refused because ``max_clients`` were open.
+        Connections refused because ``max_clients`` were open, all of them
+        past ``open`` (none could be evicted).
     last_error : str or None
-        What the latest malformed input was, for diagnosis.
+        What the latest malformed input (or connection closed by the hub)
+        was, for diagnosis.
+    disconnected : dict[str, int]
+        Connections the hub closed, by reason (the reasons are the
+        constants of :mod:`hil.links.can_hub.server`: ``"overlong element"``,
+        ``"too many errors"``, ``"handshake timeout"``, ``"evicted"``,
+        ``"internal error"``). Clients that left on their own are not in it.
+    queued : int
+        Bytes queued to all clients now (each at most ``out_limit``).
+    buffered : int
+        Bytes of unfinished elements held for all clients now (each at most
+        :data:`~hil.links.can_hub.protocol.MAX_COMMAND`).
     """
 
     clients: int = 0
@@ -39,6 +51,9 @@ class HubStats:
     errors: int = 0
     rejected: int = 0
     last_error: str | None = None
+    disconnected: dict[str, int] = field(default_factory=dict)
+    queued: int = 0
+    buffered: int = 0
 
 
 @dataclass(frozen=True)
@@ -59,6 +74,10 @@ class ClientInfo:
         Bytes waiting to be sent to the client.
     errors : int
         Malformed commands from this client.
+    dropped : int
+        Frames not queued to this client because its queue was full.
+    buffered : int
+        Bytes of an unfinished element held for it.
     """
 
     name: str
@@ -67,3 +86,5 @@ class ClientInfo:
     channel: str | None
     queued: int
     errors: int
+    dropped: int = 0
+    buffered: int = 0
