@@ -80,8 +80,8 @@ def harness_run(doc: dict, sc: scenario.Scenario, art: Artifacts, wire: Wire, fo
 
 
 def step_groups(log: Path, wire: Wire) -> tuple[bytes, list[bytes]]:
-    """The bytes the harness sent: (before the first IMU, [each step's frames up to its WHEELS])."""
-    imu, wheels = (wire.by_name[n].can_id & 0xFF for n in ("IMU", "WHEELS"))
+    """The bytes the harness sent: (before the first IMU, [each step's frames up to its SYNC])."""
+    imu, wheels = (wire.by_name[n].can_id & 0xFF for n in ("IMU", "SYNC"))
     handshake, steps, current = b"", [], b""
     for _, direction, frame in read_frame_log(log):
         if direction != "tx":

@@ -288,6 +288,7 @@ def pil_paper3(elf: Path, target: str, wire, rec) -> tuple[list[int], int, bool]
                 v_ref = v
             link.send(*wire.encode("IMU", {"PHI": x[0], "PHIDOT": x[1], "PSI": x[2], "PSIDOT": x[3]}))
             link.send(*wire.encode("WHEELS", {"OMEGA1": w[0], "OMEGA2": w[1], "OMEGA3": w[2], "STEP": k}))
+            link.send(*wire.encode("SYNC", {"STEP": k}))
             deadline = time.monotonic() + REPLY_TIMEOUT_S
             name, raw = recv(link, deadline)
             while name != "TORQUE":

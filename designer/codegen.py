@@ -40,6 +40,16 @@ class Macro:
     comment: str
 
 
+
+def comment_safe(text: str, limit: int = 200) -> str:
+    """``text`` as it may stand inside a C block comment: printable ASCII, no ``*/``, bounded length.
+
+    The design's source is a user's file path; ``/tmp/x*/y.toml`` must not end the comment early and
+    put the rest of the path into the header as code.
+    """
+    clean = "".join(c if " " <= c <= "~" else "?" for c in text).replace("*/", "*?")
+    return clean if len(clean) <= limit else clean[: limit - 3] + "..."
+
 def _num(x: float) -> str:
     """Shortest text that reads back as the same float; integers without a point."""
     return str(int(x)) if float(x).is_integer() else repr(float(x))
@@ -117,17 +127,17 @@ def context(doc: dict[str, Any]) -> dict[str, Any]:
     ]
     fw = cfg["firmware"]
     supervisor = [
-        Macro("PB_WATCHDOG_PERIODS", f"{fw['watchdog_periods']}u",
-              f"{fw['watchdog_periods']} periods ({fw['watchdog_periods'] * 1e3 / rate:g} ms) without a sensor stream -> SAFE"),
+        Macro("PB_WATCHDOG_PERIODS", f"{fw['watchdog_periods']}u", wire.safe_state_rule(doc)),
         Macro("PB_LINK_TIMEOUT_MS", f"{fw['link_timeout_ms']}u", "host port: wall-clock silence -> SAFE"),
-        Macro("PB_ANGLE_RAW_LIMIT", f"({wire.by_name(doc)['IMU'].signals[0].raw_max})",
-              f"|phi|, |psi| <= {cfg['ranges']['angle_rad']:g} rad, the design range; beyond it -> FAULT"),
+        Macro("PB_ANGLE_RAW_LIMIT", f"({wire.angle_fault_limit(doc)})",
+              f"|phi|, |psi| <= {cfg['ranges']['angle_rad']:g} rad, the design range (at most the word's top "
+              "- 1: a saturated reading is beyond it); |raw| > limit -> FAULT OUT_OF_RANGE"),
     ]
     return {
         "generator": doc["generator"],
         "design_hash": doc["design_hash"],
         "design_hash32": short_hash(doc["design_hash"]),
-        "source": doc["inputs"]["source"],
+        "source": comment_safe(doc["inputs"]["source"]),
         "lqr_method": doc["lqr"]["method"],
         "rate_hz": f"{rate:g}",
         "timing": timing, "formats": formats, "lqr": lqr, "pid": pid_m, "supervisor": supervisor,

@@ -79,6 +79,43 @@ def _scaled(name: str, byte: int, fmt: dict[str, Any], range_abs: float, unit: s
     return Signal(name, byte, 16, True, lsb, -raw, raw, unit, f"{comment}; {fmt['name']}")
 
 
+def _full_word(name: str, byte: int, fmt: dict[str, Any], unit: str, comment: str) -> Signal:
+    """A signed 16-bit signal in a design format whose wire range is the format's whole word.
+
+    For the attitude: a reading beyond the design range must reach the
+    firmware as what it is, so that the firmware, not the encoder, decides
+    that the linear design no longer holds (FAULT beyond
+    :func:`angle_fault_limit`).
+    """
+    lsb = 2.0 ** -fmt["frac_bits"]
+    top = 1 << (fmt["word_bits"] - 1)
+    return Signal(name, byte, 16, True, lsb, -top, top - 1, unit, f"{comment}; {fmt['name']}")
+
+
+def angle_fault_limit(doc: dict[str, Any]) -> int:
+    """The raw |phi|, |psi| beyond which the firmware goes to FAULT (``PB_ANGLE_RAW_LIMIT``).
+
+    The design range ``ranges.angle_rad`` in raw LSBs, and at most one LSB
+    below the word's top: a reading at the top of the word is a saturated
+    sensor, which says only "this much or more", so it must fault even in a
+    design whose word has no headroom above its range (``|raw| > limit``
+    then catches it). The IMU angle signals carry the whole word
+    (:func:`_full_word`), so every reading beyond the limit is on the wire.
+    """
+    fmt = doc["fixed_point"]["formats"]["phi"]
+    raw = int(doc["inputs"]["config"]["ranges"]["angle_rad"] / 2.0 ** -fmt["frac_bits"])
+    return min(raw, (1 << (fmt["word_bits"] - 1)) - 2)
+
+
+def safe_state_rule(doc: dict[str, Any]) -> str:
+    """The watchdog rule of a design in one sentence (the DBC's STATUS comment and pb_design.h)."""
+    n = doc["inputs"]["config"]["firmware"]["watchdog_periods"]
+    ms = n * 1e3 / float(doc["sampled"]["rate_hz"])
+    return (f"SAFE, zero torque, when a watched stream (IMU, WHEELS) brings nothing fresh for more than "
+            f"watchdog_periods = {n} control period{'' if n == 1 else 's'} ({ms:g} ms): the period {n + 1} after its last message "
+            f"answers zero torque with the stream as REASON")
+
+
 def _u(name: str, byte: int, bits: int, unit: str, comment: str, choices: tuple[str, ...] = ()) -> Signal:
     top = len(choices) - 1 if choices else (1 << bits) - 1
     return Signal(name, byte, bits, False, 1.0, 0, top, unit, comment, choices)
@@ -89,23 +126,32 @@ def messages(doc: dict[str, Any]) -> list[Message]:
     f = doc["fixed_point"]["formats"]
     cfg = doc["inputs"]["config"]
     rng, limit = cfg["ranges"], cfg["control"]["torque_limit_Nm"]
-    step = _u("STEP", 6, 16, "", "control step k, modulo 2^16; simulated time k*T_s in lockstep")
+    beyond = f"beyond +-{rng['angle_rad']:g} rad (the design range) -> FAULT"
     msgs = [
         Message("IMU", 0x110, "HARNESS", (
-            _scaled("PHI", 0, f["phi"], rng["angle_rad"], "rad", "tilt about y, phi (Fig. 2b)"),
+            _full_word("PHI", 0, f["phi"], "rad", f"tilt about y, phi (Fig. 2b); {beyond}"),
             _scaled("PHIDOT", 2, f["phidot"], rng["rate_radps"], "rad/s", "phi rate"),
-            _scaled("PSI", 4, f["psi"], rng["angle_rad"], "rad", "tilt about z, psi (Fig. 2a)"),
+            _full_word("PSI", 4, f["psi"], "rad", f"tilt about z, psi (Fig. 2a); {beyond}"),
             _scaled("PSIDOT", 6, f["psidot"], rng["rate_radps"], "rad/s", "psi rate"),
-        ), "attitude and rates from the IMU (Fig. 3), x_s of Section 4"),
+        ), "attitude and rates from the IMU (Fig. 3), x_s of Section 4; a watched stream"),
         Message("WHEELS", 0x111, "HARNESS", (
             *(_scaled(f"OMEGA{i}", 2 * (i - 1), f["omega"], rng["wheel_speed_radps"], "rad/s",
                       f"wheel {i} speed from its encoder (Fig. 3)") for i in (1, 2, 3)),
-            step,
-        ), "wheel speeds; completes the sensor set of step STEP and triggers the control step"),
+            _u("STEP", 6, 16, "", "this stream's sequence stamp: the step k sampled, modulo 2^16; "
+               "a gap is counted in SEQ_GAPS, a repeat or an older stamp is dropped"),
+        ), "wheel speeds; a watched stream"),
         Message("SETPOINT", 0x112, "HARNESS", (
             _scaled("V_REF", 0, f["v_ref"], rng["velocity_mps"], "m/s", "desired robot velocity V_d (Table 4)"),
             _u("MODE", 2, 8, "", "RUN, or RESET: leave FAULT/SAFE and restart the controller", MODES),
         ), "velocity set-point and mode"),
+        # The lockstep clock closes a step, so it must never overtake that
+        # step's data: its id is above IMU/WHEELS/SETPOINT, so a transmitter
+        # that sends pending frames by priority (lowest id first) still sends
+        # it last. Realtime sends none (the firmware's timer is the clock).
+        Message("SYNC", 0x113, "HARNESS", (
+            _u("STEP", 0, 16, "", "run the control period of step k = STEP, modulo 2^16 (simulated time "
+               "k*T_s); a gap of m counts m periods without data, a repeat or an older STEP runs none"),
+        ), "lockstep clock (as CANopen SYNC): sent after the step's IMU and WHEELS"),
         Message("TORQUE", 0x120, "FIRMWARE", (
             *(_scaled(f"TAU{i}", 2 * (i - 1), f["tau"], limit, "N*m", f"wheel {i} torque command")
               for i in (1, 2, 3)),
@@ -117,7 +163,7 @@ def messages(doc: dict[str, Any]) -> list[Message]:
             _u("FLAGS", 2, 8, "", "bit 0: a torque saturated; bit 1: an integrator clamped"),
             _u("HEARTBEAT", 3, 8, "", "increments with every STATUS"),
             _u("DESIGN_HASH", 4, 32, "", "first 32 bits of the design hash the firmware was built from"),
-        ), "supervisor status and heartbeat"),
+        ), "supervisor status and heartbeat; " + safe_state_rule(doc)),
         Message("COUNTERS", 0x122, "FIRMWARE", (
             _u("RX_OK", 0, 16, "", "messages accepted"),
             _u("RX_REJECTED", 2, 16, "", "messages or frames rejected, all reasons"),
@@ -130,6 +176,12 @@ def messages(doc: dict[str, Any]) -> list[Message]:
             _u("BAD_LENGTH", 4, 16, "", "messages whose length is not the DLC"),
             _u("OUT_OF_RANGE", 6, 16, "", "messages with a signal outside its [min|max]"),
         ), "rejections by reason"),
+        Message("SEQUENCE", 0x124, "FIRMWARE", (
+            _u("DUPLICATES", 0, 16, "", "dropped as repeats: a serial sequence number, a WHEELS or SYNC STEP"),
+            _u("LATE", 2, 16, "", "dropped as older than the last: a WHEELS or SYNC STEP (within 2^15)"),
+            _u("MISSED_PERIODS", 4, 16, "", "lockstep periods never clocked: SYNC STEP gaps"),
+            _u("SYNC_IGNORED", 6, 16, "", "SYNC received in realtime (the timer is the clock)"),
+        ), "sequence and clock counters (wrap at 2^16)"),
     ]
     ids = [m.serial_id for m in msgs]
     assert len(set(ids)) == len(ids), "serial ids must be unique"

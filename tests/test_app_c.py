@@ -80,19 +80,20 @@ def test_named_behaviours_are_all_tested():
         "watchdog_goes_safe_after_n_periods_without_imu_and_back", "safe_zeroes_torque_and_says_why",
         "out_of_range_imu_faults_until_reset", "unknown_id_is_rejected_and_counted",
         "bad_length_is_rejected_and_counted", "step_gap_counts_seq_gaps", "torque_is_last_in_the_outbox",
-        "status_answers_setpoint_with_design_hash",
+        "status_answers_setpoint_with_design_hash", "duplicated_wheels_is_dropped_and_counted",
+        "repeated_or_older_sync_runs_no_period", "missed_syncs_count_as_periods_without_data",
+        "wheels_lost_in_lockstep_goes_safe", "supervisor_watches_the_wheels",
     }
     assert required <= names, required - names
 
 
 def test_app_unit_tests_pass(cc, gen, tmp_path):
     exe = _build(gen, tmp_path / f"test_app_{cc}", cc)
-    assert _assert_all_passed(ctools.run(exe)) >= 18
+    assert _assert_all_passed(ctools.run(exe)) >= 25
 
 
 def test_app_unit_tests_pass_under_asan_and_ubsan(cc, gen, tmp_path):
-    if not ctools.sanitizers_work(cc, tmp_path):
-        pytest.skip(f"{cc} cannot build and run ASan/UBSan programs here")
+    ctools.require_sanitizers(cc, tmp_path)
     exe = _build(gen, tmp_path / f"test_app_san_{cc}", cc, extra=(*ctools.SANITIZE_FLAGS, "-O1"))
     _assert_all_passed(ctools.run(exe, timeout=120.0))
 
@@ -103,10 +104,26 @@ MUTATIONS = [
      {"watchdog_goes_safe_after_n_periods_without_imu_and_back"}),
     ("pb_app.c", "    send_torque(S, k, out);\n}", "}",
      {"torque_is_last_in_the_outbox", "torque_zero_until_run"}),
-    ("pb_app.c", "    if (k % COUNTERS_EVERY == 0u) {\n        send_counters(S, out);\n    }\n    send_torque(S, k, out);",
-     "    send_torque(S, k, out);\n    if (k % COUNTERS_EVERY == 0u) {\n        send_counters(S, out);\n    }",
+    ("pb_app.c", "        send_sequence(S, out);\n    }\n    send_torque(S, k, out);",
+     "        send_sequence(S, out);\n    }\n    send_torque(S, k, out);\n    send_counters(S, out);",
      {"torque_is_last_in_the_outbox"}),
-    ("pb_app.c", "    if (S->have_wheels_step) {", "    if (true) {", {"step_gap_counts_seq_gaps"}),
+    ("pb_app.c", "    if (!have) {", "    if (true) {", {"step_gap_counts_seq_gaps"}),
+    ("pb_app.c", "    if (d == 0u) {", "    if (false) {",
+     {"duplicated_wheels_is_dropped_and_counted", "repeated_or_older_sync_runs_no_period"}),
+    ("pb_app.c", "    if (d >= STAMP_HALF_WINDOW) {", "    if (false) {",
+     {"step_gap_counts_seq_gaps", "repeated_or_older_sync_runs_no_period"}),
+    ("pb_app.c", "    period(S, (uint16_t)m.step, gap, out);", "    period(S, (uint16_t)m.step, 0u, out);",
+     {"missed_syncs_count_as_periods_without_data"}),
+    ("pb_app.c", "    if (S->mode != (uint8_t)PB_RUN_LOCKSTEP) {", "    if (false) {",
+     {"realtime_ticks_run_periods_and_watch_the_wheels"}),
+    ("pb_supervisor.c", "            why = lost(S); /* judged on the gap, before this period's data */",
+     "            why = PB_SUP_REASON_NONE;",
+     {"supervisor_counts_missed_periods_as_without_data", "missed_syncs_count_as_periods_without_data"}),
+    ("pb_supervisor.c", "    if (S->wheels_stale > S->watchdog) {", "    if (false) {",
+     {"supervisor_watches_the_wheels", "wheels_lost_in_lockstep_goes_safe"}),
+    ("pb_app.c", "    return raw > PB_ANGLE_RAW_LIMIT || raw < -PB_ANGLE_RAW_LIMIT;",
+     "    return raw >= PB_ANGLE_RAW_LIMIT || raw < -PB_ANGLE_RAW_LIMIT;",
+     {"out_of_range_imu_faults_until_reset"}),
     ("pb_app.c", "        pb_ctrl_reset_q(&S->ctrl);\n", "",
      {"watchdog_goes_safe_after_n_periods_without_imu_and_back"}),
     ("pb_app.c", "    st.design_hash = PB_DESIGN_HASH32;", "    st.design_hash = 0u;",

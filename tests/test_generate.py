@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import ctypes
 import json
+import subprocess
 from pathlib import Path
 
 import cantools
@@ -131,7 +132,8 @@ def _struct_for(msg):
     return type(f"{msg.name}_t", (ctypes.Structure,), {"_fields_": fields})
 
 
-@pytest.mark.parametrize("name", ["IMU", "WHEELS", "SETPOINT", "TORQUE", "STATUS", "COUNTERS", "REJECTS"])
+@pytest.mark.parametrize("name", ["IMU", "WHEELS", "SETPOINT", "SYNC", "TORQUE", "STATUS", "COUNTERS", "REJECTS",
+                                  "SEQUENCE"])
 def test_c_codec_packs_like_cantools_and_saturates(codec_lib, name):
     lib, db = codec_lib
     msg = db.get_message_by_name(name)
@@ -184,3 +186,17 @@ def test_generate_cli_refuses_a_missing_or_tampered_design(tmp_path, capsys):
     with pytest.raises(UserError, match="hash does not match"):
         load_design(tmp_path / "design.json")
     assert not (tmp_path / "g").exists()
+
+
+def test_a_config_path_cannot_end_the_header_comment_and_inject_code(paper_design, tmp_path):
+    """Found in issue 9: the design's source (a user's path) is printed inside a C comment."""
+    doc = json.loads(json.dumps(paper_design.doc))
+    doc["inputs"]["source"] = "/tmp/x*/ int injected = 1; /*y\n.toml"
+    header = render(doc)["pb_design.h"]
+    src = tmp_path / "probe.c"
+    (tmp_path / "pb_design.h").write_text(header)
+    src.write_text('#include "pb_design.h"\nint main(void) { return injected; }\n')
+    r = subprocess.run(["gcc", "-fsyntax-only", "-I", str(tmp_path), "-I", str(ctools.REPO / "firmware" / "core"),
+                        str(src)], capture_output=True, text=True, timeout=60)
+    assert r.returncode != 0 and "injected" in r.stderr  # the text stayed inside the comment
+    assert "*/ int injected" not in header

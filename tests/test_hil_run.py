@@ -131,7 +131,8 @@ def test_the_firmware_sends_what_the_link_budget_counts(art, paper_design):
     seen: dict[str, int] = {}
     for k in range(1000):
         app.on_message(*wire.encode("IMU", {}))
-        for can_id, _ in app.on_message(*wire.encode("WHEELS", {"STEP": k})):
+        assert app.on_message(*wire.encode("WHEELS", {"STEP": k})) == []  # data; SYNC is the period
+        for can_id, _ in app.on_message(*wire.encode("SYNC", {"STEP": k})):
             name = wire.by_id[can_id].name
             seen[name] = seen.get(name, 0) + 1
     rates = link_budget.per_step(wire)
@@ -144,7 +145,7 @@ def test_can_budget_worst_case_frame_and_refusal(art):
     wire = Wire(art.generated / "pipebot.dbc")
     assert link_budget.can_frame_bits(8) == 135 and link_budget.can_frame_bits(0) == 55
     b500 = link_budget.can_budget(wire, 1000.0, 500_000)
-    assert 0.8 < b500.load < 0.9
+    assert 0.9 < b500.load < 1.0  # IMU, WHEELS, SYNC and TORQUE every step at 1 kHz: 500 kbit/s is nearly full
     assert link_budget.check(link_budget.can_budget(wire, 1000.0, 1_000_000)).load < 0.5
     with pytest.raises(UserError, match="do not fit the link: CAN 500 kbit/s"):
         link_budget.check(link_budget.can_budget(wire, 2000.0, 500_000))

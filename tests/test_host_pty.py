@@ -35,7 +35,7 @@ BUILD_TIMEOUT_S = 300.0
 START_TIMEOUT_S = 10.0
 REPLY_TIMEOUT_S = 5.0
 EXIT_TIMEOUT_S = 5.0
-WATCHDOG_PERIODS = 5  # PB_WATCHDOG_PERIODS of the paper preset (checked below)
+WATCHDOG_PERIODS = 1  # PB_WATCHDOG_PERIODS of the paper preset (checked below)
 LINK_TIMEOUT_S = 1.0  # PB_LINK_TIMEOUT_MS of the paper preset (checked below)
 
 
@@ -60,8 +60,7 @@ def built(request, design, tmp_path_factory):
     assert f"PB_LINK_TIMEOUT_MS           {int(LINK_TIMEOUT_S * 1000)}u" in header
     cmd = ["make", "-C", str(FIRMWARE), f"BUILD={root}", f"GEN={gen}", "CC=gcc", f"OUT={root / 'fw-gcc'}"]
     if request.param == "sanitized":
-        if not ctools.sanitizers_work("gcc", root):
-            pytest.skip("gcc cannot build and run ASan/UBSan programs here")
+        ctools.require_sanitizers("gcc", root)
         cmd.append("CFLAGS=" + " ".join((*ctools.STRICT_FLAGS, *ctools.SANITIZE_FLAGS, "-O1")))
     cmd.append("host")
     try:
@@ -204,7 +203,7 @@ def test_200_lockstep_steps_give_the_torques_of_the_bittrue_model(fw, design):
     assert 10 < saturated < 100, saturated  # both regimes, mostly linear: the comparison means something
     counters = fw.h.step(200, x, omega)
     c = _by_name(counters)["COUNTERS"]
-    assert c["RX_OK"] == 1 + 2 * 201 and c["RX_REJECTED"] == 0 and c["SEQ_GAPS"] == 0
+    assert c["RX_OK"] == 1 + 3 * 201 and c["RX_REJECTED"] == 0 and c["SEQ_GAPS"] == 0  # SETPOINT; IMU, WHEELS, SYNC
 
 
 def test_garbage_and_damaged_frames_are_dropped_counted_and_survived(fw, design):
@@ -251,7 +250,7 @@ def test_garbage_and_damaged_frames_are_dropped_counted_and_survived(fw, design)
     assert r["UNKNOWN_ID"] == 1 and r["BAD_LENGTH"] == 1 and r["OUT_OF_RANGE"] == 0
     assert c["RX_REJECTED"] == dropped + 2
     assert c["SEQ_GAPS"] == lost  # the damaged frames' sequence numbers
-    assert c["RX_OK"] == 1 + 2 * 101
+    assert c["RX_OK"] == 1 + 3 * 101
     assert seen["STATUS"]["STATE"] == 1
 
 

@@ -139,6 +139,7 @@ def _lockstep(q, link, wire, design, steps: int, seed: int) -> tuple[float, int,
         x, omega = hostfw.random_inputs(rng, wire.db)
         _send(link, wire, "IMU", PHI=x[0], PHIDOT=x[1], PSI=x[2], PSIDOT=x[3])
         _send(link, wire, "WHEELS", OMEGA1=omega[0], OMEGA2=omega[1], OMEGA3=omega[2], STEP=k)
+        _send(link, wire, "SYNC", STEP=k)
         answer = _until_torque(link, wire)
         torque = answer[-1][1]
         expected = bittrue.step(design.fixed, state, x, omega, v_ref)
@@ -166,9 +167,10 @@ def test_m3_runs_300_lockstep_steps_bit_true_with_an_instruction_count_each(buil
         assert 0 < saturated < STEPS_M3, saturated  # both regimes: the comparison means something
         # the PIL frames did not disturb the application: no rejects, no gaps
         _send(link, wire, "WHEELS", OMEGA1=0, OMEGA2=0, OMEGA3=0, STEP=STEPS_M3)
+        _send(link, wire, "SYNC", STEP=STEPS_M3)
         last = dict(_until_torque(link, wire))
         c = last["COUNTERS"]
-        assert c["RX_OK"] == 1 + 2 * STEPS_M3 + 1 and c["RX_REJECTED"] == 0 and c["SEQ_GAPS"] == 0, c
+        assert c["RX_OK"] == 1 + 3 * STEPS_M3 + 2 and c["RX_REJECTED"] == 0 and c["SEQ_GAPS"] == 0, c
         instr = q.instructions()
         assert [k for k, _ in instr] == list(range(STEPS_M3 + 1)), "one PIL_CYCLES per step, before its TORQUE"
         counts = [n for _, n in instr]
@@ -297,6 +299,7 @@ def test_garbage_and_damaged_frames_are_dropped_counted_and_survived(built, desi
         def step(k):
             _send(link, wire, "IMU", PHI=x[0], PHIDOT=x[1], PSI=x[2], PSIDOT=x[3])
             _send(link, wire, "WHEELS", OMEGA1=omega[0], OMEGA2=omega[1], OMEGA3=omega[2], STEP=k)
+            _send(link, wire, "SYNC", STEP=k)
             answer = _until_torque(link, wire)
             t = answer[-1][1]
             assert [t["TAU1"], t["TAU2"], t["TAU3"]] == bittrue.step(design.fixed, state, x, omega, v_ref), k
@@ -339,7 +342,7 @@ def test_garbage_and_damaged_frames_are_dropped_counted_and_survived(built, desi
         assert r["UNKNOWN_ID"] == 1 and r["BAD_LENGTH"] == 1 and r["OUT_OF_RANGE"] == 0
         assert c["RX_REJECTED"] == dropped + 2
         assert c["SEQ_GAPS"] == lost
-        assert c["RX_OK"] == 1 + 2 * 101
+        assert c["RX_OK"] == 1 + 3 * 101
         assert seen["STATUS"]["STATE"] == 1
 
 
@@ -350,6 +353,7 @@ def test_link_silence_goes_safe_on_the_firmware_clock_and_traffic_brings_it_back
         _start(link, wire, design, 3000)
         _send(link, wire, "IMU", PHI=500, PHIDOT=0, PSI=500, PSIDOT=0)
         _send(link, wire, "WHEELS", OMEGA1=100, OMEGA2=100, OMEGA3=100, STEP=0)
+        _send(link, wire, "SYNC", STEP=0)
         _until_torque(link, wire)
         start = time.monotonic()
         name, status = _recv(link, wire, start + 4.0)
@@ -359,6 +363,7 @@ def test_link_silence_goes_safe_on_the_firmware_clock_and_traffic_brings_it_back
         assert 0.8 <= waited <= 2.0, waited
         _send(link, wire, "IMU", PHI=500, PHIDOT=0, PSI=500, PSIDOT=0)
         _send(link, wire, "WHEELS", OMEGA1=100, OMEGA2=100, OMEGA3=100, STEP=1)
+        _send(link, wire, "SYNC", STEP=1)
         answer = dict(_until_torque(link, wire))
         assert answer["STATUS"]["STATE"] == 1 and any(answer["TORQUE"][f"TAU{i}"] for i in (1, 2, 3))
 

@@ -70,13 +70,18 @@ def test_ideal_sensors_read_the_rounded_truth(doc):
 
 @pytest.mark.parametrize("big", [0.9, 5.0, math.inf])
 def test_saturates_at_the_dbc_range_not_the_word(doc, big):
-    """|phi| = 0.9 rad fits Q0.15 (0.99997) but not the design range 0.8 rad: the DBC limit wins."""
+    """Rates and wheel speeds saturate at the design range (the DBC limit, inside the word); the angles'
+    DBC range is their whole word, so |phi| = 0.9 rad (beyond the design range 0.8 rad, inside Q0.15's
+    0.99997) reaches the firmware as it is (and faults it), and a larger one saturates at the word."""
     phi, rate = signal(doc, "IMU", "PHI"), signal(doc, "IMU", "PHIDOT")
-    assert phi.raw_max < fmt(doc, "phi").raw_max
+    assert (phi.raw_min, phi.raw_max) == (fmt(doc, "phi").raw_min, fmt(doc, "phi").raw_max)
+    assert rate.raw_max < fmt(doc, "phidot").raw_max
     hi = imu(doc).sample([0, 0, big, 30 * big, big, -30 * big])
     lo = imu(doc).sample([0, 0, -big, -30 * big, -big, 30 * big])
-    assert hi == (phi.raw_max, rate.raw_max, phi.raw_max, rate.raw_min)
-    assert lo == (phi.raw_min, rate.raw_min, phi.raw_min, rate.raw_max)
+    a_hi = min(fmt(doc, "phi").to_raw(big), phi.raw_max) if big < math.inf else phi.raw_max
+    a_lo = max(fmt(doc, "phi").to_raw(-big), phi.raw_min) if big < math.inf else phi.raw_min
+    assert hi == (a_hi, rate.raw_max, a_hi, rate.raw_min)
+    assert lo == (a_lo, rate.raw_min, a_lo, rate.raw_max)
     wheel = signal(doc, "WHEELS", "OMEGA1")
     assert encoders(doc).sample([0.0] * 3, [big * 100] * 3) == (wheel.raw_max,) * 3
 

@@ -39,3 +39,13 @@ def test_unknown_id_and_wrong_length(wire):
     assert wire.decode(0x7FF, b"") is None
     with pytest.raises(ValueError, match="IMU"):
         wire.decode(0x110, b"\x00" * 7)
+
+
+def test_sync_is_the_lowest_priority_harness_message_and_status_states_the_watchdog(wire, paper_design):
+    """A transmitter that sends pending frames lowest id first must still send a step's SYNC after its data."""
+    harness = {m.name: m.frame_id for m in wire.db.messages if "HARNESS" in m.senders}
+    assert set(harness) == {"IMU", "WHEELS", "SETPOINT", "SYNC"}
+    assert harness["SYNC"] == max(harness.values())
+    assert [s.name for s in wire.db.get_message_by_name("SYNC").signals] == ["STEP"]
+    n = paper_design.doc["inputs"]["config"]["firmware"]["watchdog_periods"]
+    assert f"watchdog_periods = {n} control period" in wire.db.get_message_by_name("STATUS").comment

@@ -158,7 +158,10 @@ size_t pb_frame_parser_feed_buf(pb_frame_parser_t *S, const uint8_t *buf,
  * 0 for consecutive frames (prev 7 -> now 8, or 255 -> 0), k for k frames
  * lost in between (up to 254). A repeated number (now == prev) gives 255:
  * from the numbers alone, a duplicate is indistinguishable from 255 losses,
- * so the caller decides (e.g. treat >= 128 as a duplicate or reordering).
+ * so the caller decides. The firmware's ports drop a repeat (now == prev:
+ * a link that delivers one frame twice) and count it as a duplicate, count
+ * 1..127 as lost, and take >= 128 (other than 255) as a reorder or a
+ * restarted sender, not counted.
  * Total function: defined for all inputs.
  */
 static inline uint8_t pb_seq_gap(uint8_t prev, uint8_t now)

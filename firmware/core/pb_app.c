@@ -35,6 +35,9 @@ _Static_assert(PB_MSG_IMU_PHI_RAW_MAX <= INT16_MAX && PB_MSG_IMU_PHIDOT_RAW_MAX 
 
 #define STATUS_EVERY 10u
 #define COUNTERS_EVERY 100u
+#define SEQUENCE_AT (COUNTERS_EVERY / 2u) /* k % 100 == 50: never with COUNTERS, so 4 messages at most */
+/* A stamp d = (STEP - last) mod 2^16 at or above this is older than the last. */
+#define STAMP_HALF_WINDOW 0x8000u
 
 static void inc_sat(uint32_t *v, uint32_t by)
 {
@@ -106,6 +109,20 @@ static void send_counters(const pb_app_t *S, pb_outbox_t *out)
     }
 }
 
+static void send_sequence(const pb_app_t *S, pb_outbox_t *out)
+{
+    pb_msg_t *m = out_next(out, PB_MSG_SEQUENCE_ID, (uint8_t)PB_MSG_SEQUENCE_DLC);
+    pb_msg_sequence_t v;
+    if (m == NULL) {
+        return;
+    }
+    v.duplicates = wire_u16(S->count.duplicates);
+    v.late = wire_u16(S->count.late);
+    v.missed_periods = wire_u16(S->count.missed_periods);
+    v.sync_ignored = wire_u16(S->count.sync_ignored);
+    (void)pb_msg_sequence_pack(m->data, &v);
+}
+
 static void send_torque(const pb_app_t *S, uint16_t k, pb_outbox_t *out)
 {
     pb_msg_t *m = out_next(out, PB_MSG_TORQUE_ID, (uint8_t)PB_MSG_TORQUE_DLC);
@@ -129,8 +146,9 @@ static void state_changed(pb_app_t *S)
     }
 }
 
-/* One control period for step k; see "Control period" in pb_app.h. */
-static void period(pb_app_t *S, uint16_t k, pb_outbox_t *out)
+/* One control period for step k, after `missed` periods never clocked; see
+ * "Control period" in pb_app.h. */
+static void period(pb_app_t *S, uint16_t k, uint16_t missed, pb_outbox_t *out)
 {
     pb_sup_input_t in;
     in.imu_fresh = S->imu_fresh;
@@ -138,6 +156,7 @@ static void period(pb_app_t *S, uint16_t k, pb_outbox_t *out)
     in.imu_seen = S->imu_seen;
     in.setpoint_seen = S->setpoint_seen;
     in.link_up = !S->link_lost;
+    in.missed = missed;
     S->imu_fresh = false;
     S->wheels_fresh = false;
     if (pb_sup_period(&S->sup, &in)) {
@@ -154,6 +173,8 @@ static void period(pb_app_t *S, uint16_t k, pb_outbox_t *out)
     }
     if (k % COUNTERS_EVERY == 0u) {
         send_counters(S, out);
+    } else if (k % COUNTERS_EVERY == SEQUENCE_AT) {
+        send_sequence(S, out);
     }
     send_torque(S, k, out);
 }
@@ -167,7 +188,7 @@ void pb_app_init(pb_app_t *S, pb_run_mode_t mode)
     memset(S, 0, sizeof *S);
     S->mode = (uint8_t)((mode == PB_RUN_REALTIME) ? PB_RUN_REALTIME : PB_RUN_LOCKSTEP);
     pb_ctrl_init_q(&S->ctrl, &coeffs);
-    pb_sup_init(&S->sup, PB_WATCHDOG_PERIODS, S->mode == (uint8_t)PB_RUN_REALTIME);
+    pb_sup_init(&S->sup, PB_WATCHDOG_PERIODS);
 }
 
 /* Little-endian int16 at p, without implementation-defined conversion. */
@@ -186,6 +207,31 @@ static void reject(pb_app_t *S, uint32_t *reason)
 {
     inc_sat(reason, 1u);
     inc_sat(&S->count.rx_rejected, 1u);
+}
+
+/*
+ * A stamp against the last of its sequence (see "Stamps" in pb_app.h): true
+ * when it is new; then *gap = the stamps skipped. A repeat or an older one
+ * is counted and false. The first stamp (have == false) is new, no gap.
+ */
+static bool stamp_is_new(pb_app_t *S, bool have, uint16_t last, uint16_t now, uint16_t *gap)
+{
+    const uint16_t d = (uint16_t)(now - last);
+    *gap = 0u;
+    if (!have) {
+        return true;
+    }
+    if (d == 0u) {
+        inc_sat(&S->count.duplicates, 1u);
+        return false;
+    }
+    if (d >= STAMP_HALF_WINDOW) {
+        inc_sat(&S->count.late, 1u);
+        return false;
+    }
+    *gap = (uint16_t)(d - 1u);
+    inc_sat(&S->count.seq_gaps, *gap);
+    return true;
 }
 
 /* Count a codec error; true when the message was accepted. */
@@ -227,26 +273,49 @@ static void on_imu(pb_app_t *S, const pb_msg_t *in)
     S->imu_seen = true;
 }
 
-static void on_wheels(pb_app_t *S, const pb_msg_t *in, pb_outbox_t *out)
+/* A decoded message (rc) that still has its stamp checked: a codec error is
+ * a rejection; true when it decoded. RX_OK is counted once the stamp is new. */
+static bool decoded(pb_app_t *S, int rc)
+{
+    return (rc == PB_MSG_OK) || accepted(S, rc);
+}
+
+static void on_wheels(pb_app_t *S, const pb_msg_t *in)
 {
     pb_msg_wheels_t m;
-    uint16_t k;
-    if (!accepted(S, pb_msg_wheels_unpack(&m, in->data, in->len))) {
+    uint16_t gap;
+    if (!decoded(S, pb_msg_wheels_unpack(&m, in->data, in->len))
+        || !stamp_is_new(S, S->have_wheels_step, S->wheels_step, (uint16_t)m.step, &gap)) {
         return;
     }
+    inc_sat(&S->count.rx_ok, 1u);
     S->omega[0] = (int16_t)m.omega1;
     S->omega[1] = (int16_t)m.omega2;
     S->omega[2] = (int16_t)m.omega3;
     S->wheels_fresh = true;
-    k = (uint16_t)m.step;
-    if (S->have_wheels_step) {
-        inc_sat(&S->count.seq_gaps, (uint16_t)(k - S->wheels_step - 1u));
-    }
-    S->wheels_step = k;
+    S->wheels_step = (uint16_t)m.step;
     S->have_wheels_step = true;
-    if (S->mode == (uint8_t)PB_RUN_LOCKSTEP) {
-        period(S, k, out);
+}
+
+static void on_sync(pb_app_t *S, const pb_msg_t *in, pb_outbox_t *out)
+{
+    pb_msg_sync_t m;
+    uint16_t gap;
+    if (!decoded(S, pb_msg_sync_unpack(&m, in->data, in->len))) {
+        return;
     }
+    if (S->mode != (uint8_t)PB_RUN_LOCKSTEP) {
+        inc_sat(&S->count.sync_ignored, 1u); /* realtime: the timer is the clock */
+        return;
+    }
+    if (!stamp_is_new(S, S->have_sync_step, S->sync_step, (uint16_t)m.step, &gap)) {
+        return;
+    }
+    inc_sat(&S->count.rx_ok, 1u);
+    inc_sat(&S->count.missed_periods, gap);
+    S->sync_step = (uint16_t)m.step;
+    S->have_sync_step = true;
+    period(S, (uint16_t)m.step, gap, out);
 }
 
 static void on_setpoint(pb_app_t *S, const pb_msg_t *in, pb_outbox_t *out)
@@ -263,6 +332,7 @@ static void on_setpoint(pb_app_t *S, const pb_msg_t *in, pb_outbox_t *out)
         S->imu_fresh = false;
         S->wheels_fresh = false;
         S->have_wheels_step = false;
+        S->have_sync_step = false;
     }
     send_status(S, out);
 }
@@ -279,7 +349,10 @@ void pb_app_on_message(pb_app_t *S, const pb_msg_t *in, pb_outbox_t *out)
         on_imu(S, in);
         break;
     case PB_MSG_WHEELS_ID:
-        on_wheels(S, in, out);
+        on_wheels(S, in);
+        break;
+    case PB_MSG_SYNC_ID:
+        on_sync(S, in, out);
         break;
     case PB_MSG_SETPOINT_ID:
         on_setpoint(S, in, out);
@@ -296,7 +369,7 @@ void pb_app_on_tick(pb_app_t *S, pb_outbox_t *out)
     if (S == NULL || S->mode != (uint8_t)PB_RUN_REALTIME) {
         return;
     }
-    period(S, S->tick, out);
+    period(S, S->tick, 0u, out);
     S->tick = (uint16_t)(S->tick + 1u);
 }
 
@@ -308,6 +381,7 @@ void pb_app_on_link_timeout(pb_app_t *S, pb_outbox_t *out)
     }
     S->link_lost = true;
     S->have_wheels_step = false;
+    S->have_sync_step = false;
     if (pb_sup_link_timeout(&S->sup)) {
         state_changed(S);
         send_status(S, out);
@@ -325,6 +399,13 @@ void pb_app_count_seq_gap(pb_app_t *S, unsigned missing)
 {
     if (S != NULL) {
         inc_sat(&S->count.seq_gaps, (uint32_t)missing); /* unsigned has at most 32 bits on the targets */
+    }
+}
+
+void pb_app_count_duplicate(pb_app_t *S)
+{
+    if (S != NULL) {
+        inc_sat(&S->count.duplicates, 1u);
     }
 }
 

@@ -10,11 +10,15 @@
  *
  * N = the watchdog_periods given to pb_sup_init (PB_WATCHDOG_PERIODS).
  * "imu stale" = consecutive periods, this one included, without a fresh IMU;
- * "wheels stale" the same for the wheel speeds (watched only when
- * watch_wheels is set: in lockstep a WHEELS message *is* the period).
+ * "wheels stale" the same for the wheel speeds. Both streams are watched in
+ * both modes: in lockstep the period is the SYNC message (pb_app.h), so a
+ * WHEELS stream can stop while IMU and SYNC go on, and must be noticed.
+ * "missed" (lockstep) = periods before this one that were never clocked (a
+ * SYNC STEP gap): they count as periods without fresh data for both streams,
+ * so a link cut longer than N periods is noticed at the first SYNC after it.
  *
  * Transition table (first matching row wins; every other case keeps the
- * state and its reason):
+ * state and its reason; a period changes the state at most once):
  *
  *   from   on                                             to     reason
  *   -----  ---------------------------------------------  -----  ---------------
@@ -22,18 +26,27 @@
  *   SAFE,  pb_sup_reset                                   INIT   RESET
  *   FAULT
  *   RUN    pb_sup_link_timeout                            SAFE   LINK_TIMEOUT
+ *   RUN    period: missed > 0 and imu stale before this   SAFE   IMU_TIMEOUT
+ *          period + missed > N
+ *   RUN    period: missed > 0 and wheels stale before     SAFE   WHEELS_TIMEOUT
+ *          this period + missed > N
  *   INIT   period: IMU and SETPOINT seen, wheels fresh,   RUN    NONE
  *          imu stale <= N, link up
  *   RUN    period: imu stale > N                          SAFE   IMU_TIMEOUT
- *   RUN    period: watch_wheels and wheels stale > N      SAFE   WHEELS_TIMEOUT
+ *   RUN    period: wheels stale > N                       SAFE   WHEELS_TIMEOUT
  *   SAFE   period: IMU and wheels fresh this period,      RUN    NONE
  *          link up
  *   FAULT  anything but pb_sup_reset                      FAULT  (latched)
  *
  * So a stream lost in RUN zeroes the torque in period N+1 after its last
- * message (the controller holds its last input for N periods), and the
- * supervisor says which stream. SETPOINT_TIMEOUT is in the value table but
- * unused: the set-point is a command, held until the next one, not a stream.
+ * message (the controller holds its last input for N periods; N = 1: one
+ * period on the held value, zero torque in the second), and the supervisor
+ * says which stream (IMU first when both are lost). A missed-period row
+ * answers zero torque even when this period's data is fresh: the firmware
+ * could not control during the gap, and says so before it resumes (in the
+ * next period, through the SAFE row). SETPOINT_TIMEOUT is in the value
+ * table but unused: the set-point is a command, held until the next one,
+ * not a stream.
  *
  * The caller zeroes the torque in every state but RUN and resets the
  * controller whenever the state changes to anything but RUN, so that a
@@ -71,13 +84,13 @@ typedef struct {
     bool imu_seen;      /**< an IMU was accepted since init or the last reset */
     bool setpoint_seen; /**< a SETPOINT was accepted since init */
     bool link_up;       /**< no link timeout since the last received message */
+    uint16_t missed;    /**< lockstep: periods before this one never clocked (0 in realtime) */
 } pb_sup_input_t;
 
 /** Supervisor instance; treat as private, read through the accessors. */
 typedef struct {
     uint8_t state;          /**< pb_sup_state_t */
     uint8_t reason;         /**< pb_sup_reason_t */
-    bool watch_wheels;      /**< realtime: the wheel speeds are a watched stream */
     uint16_t watchdog;      /**< N */
     uint16_t imu_stale;     /**< periods without IMU, saturates at UINT16_MAX */
     uint16_t wheels_stale;  /**< periods without wheel speeds, saturates */
@@ -89,15 +102,15 @@ typedef struct {
  *
  * watchdog_periods: N, the periods a stream may miss in RUN; 0 means every
  * period must bring it. Values above UINT16_MAX - 1 are clamped to it.
- * watch_wheels: true in realtime (the wheel speeds are a stream that can be
- * lost), false in lockstep (a period happens only when they arrive).
  * S == NULL does nothing.
  */
-void pb_sup_init(pb_sup_t *S, unsigned watchdog_periods, bool watch_wheels);
+void pb_sup_init(pb_sup_t *S, unsigned watchdog_periods);
 
 /**
- * One control period: update the stale counters from `in`, then apply the
- * period rows of the table. Returns true when the state changed.
+ * One control period: add in->missed to both stale counters (saturating)
+ * and apply the missed-period rows; then update the stale counters from
+ * `in` and, unless the state changed already, apply the other period rows.
+ * Returns true when the state changed.
  * S == NULL or in == NULL returns false and changes nothing.
  */
 bool pb_sup_period(pb_sup_t *S, const pb_sup_input_t *in);

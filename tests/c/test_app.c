@@ -59,6 +59,17 @@ static pb_msg_t wheels(int32_t w1, int32_t w2, int32_t w3, uint16_t step)
     return m;
 }
 
+static pb_msg_t sync_msg(uint16_t step)
+{
+    pb_msg_t m;
+    pb_msg_sync_t v = {(int32_t)step};
+    memset(&m, 0, sizeof m);
+    m.can_id = PB_MSG_SYNC_ID;
+    m.len = (uint8_t)PB_MSG_SYNC_DLC;
+    PB_CHECK_EQ(pb_msg_sync_pack(m.data, &v), 0u);
+    return m;
+}
+
 static pb_msg_t setpoint(int32_t v_ref, int32_t mode)
 {
     pb_msg_t m;
@@ -133,9 +144,29 @@ static pb_msg_rejects_t rejects_in(const pb_outbox_t *out)
     return r;
 }
 
+static pb_msg_sequence_t sequence_in(const pb_outbox_t *out)
+{
+    pb_msg_sequence_t q;
+    const pb_msg_t *m = find(out, PB_MSG_SEQUENCE_ID);
+    memset(&q, 0xFF, sizeof q);
+    PB_CHECK(m != NULL);
+    if (m != NULL) {
+        PB_CHECK_EQ(pb_msg_sequence_unpack(&q, m->data, m->len), PB_MSG_OK);
+    }
+    return q;
+}
+
 static void send(pb_app_t *S, pb_msg_t m, pb_outbox_t *out)
 {
     pb_app_on_message(S, &m, out);
+}
+
+/* WHEELS (nothing answered), then SYNC: the lockstep period for k. */
+static void wheels_sync(pb_app_t *S, int32_t w1, int32_t w2, int32_t w3, uint16_t k, pb_outbox_t *out)
+{
+    send(S, wheels(w1, w2, w3, k), out);
+    PB_CHECK_EQ(out->n, 0u);
+    send(S, sync_msg(k), out);
 }
 
 static bool torque_is_zero(const pb_msg_torque_t *t)
@@ -150,30 +181,41 @@ static bool torque_is_zero(const pb_msg_torque_t *t)
 #define W 1500
 #define V_REF 8000
 
-/* Lockstep app in RUN after SETPOINT, IMU and WHEELS step 0. */
+/* Lockstep app in RUN after SETPOINT, IMU, WHEELS and SYNC of step 0. */
 static void start_running(pb_app_t *S, pb_outbox_t *out)
 {
     pb_app_init(S, PB_RUN_LOCKSTEP);
     send(S, setpoint(V_REF, PB_SETPOINT_MODE_RUN), out);
     send(S, imu(PHI, 100, PSI, -50), out);
-    send(S, wheels(W, W, W, 0u), out);
+    wheels_sync(S, W, W, W, 0u, out);
 }
 
-/* One lockstep step k: IMU (optional) then WHEELS. */
-static void step(pb_app_t *S, bool with_imu, uint16_t k, pb_outbox_t *out)
+/* One lockstep step k as the harness sends it: IMU and WHEELS (each
+ * optional), then SYNC(k). */
+static void step_streams(pb_app_t *S, bool with_imu, bool with_wheels, uint16_t k, pb_outbox_t *out)
 {
     if (with_imu) {
         send(S, imu(PHI, 100, PSI, -50), out);
         PB_CHECK_EQ(out->n, 0u);
     }
-    send(S, wheels(W, W, W, k), out);
+    if (with_wheels) {
+        send(S, wheels(W, W, W, k), out);
+        PB_CHECK_EQ(out->n, 0u);
+    }
+    send(S, sync_msg(k), out);
+}
+
+/* One lockstep step k: IMU (optional), WHEELS, SYNC. */
+static void step(pb_app_t *S, bool with_imu, uint16_t k, pb_outbox_t *out)
+{
+    step_streams(S, with_imu, true, k, out);
 }
 
 /* ---- supervisor, through its own API ------------------------------------- */
 
 static pb_sup_input_t all_fresh(void)
 {
-    pb_sup_input_t in = {true, true, true, true, true};
+    pb_sup_input_t in = {true, true, true, true, true, 0u};
     return in;
 }
 
@@ -181,7 +223,7 @@ static void supervisor_follows_its_transition_table(void)
 {
     pb_sup_t s;
     pb_sup_input_t in = all_fresh();
-    pb_sup_init(&s, 2u, true);
+    pb_sup_init(&s, 2u);
     PB_CHECK_EQ(pb_sup_state(&s), PB_SUP_INIT);
     PB_CHECK(!pb_sup_link_timeout(&s)); /* only from RUN */
     PB_CHECK(!pb_sup_reset(&s));        /* only from SAFE or FAULT */
@@ -212,23 +254,64 @@ static void supervisor_follows_its_transition_table(void)
     PB_CHECK_EQ(pb_sup_state(&s), PB_SUP_INIT);
     PB_CHECK_EQ(pb_sup_reason(&s), PB_SUP_REASON_RESET);
     /* NULL is harmless */
-    pb_sup_init(NULL, 1u, false);
+    pb_sup_init(NULL, 1u);
     PB_CHECK(!pb_sup_period(NULL, &in));
     PB_CHECK(!pb_sup_period(&s, NULL));
     PB_CHECK_EQ(pb_sup_state(NULL), PB_SUP_INIT);
 }
 
-static void supervisor_in_lockstep_does_not_watch_wheels(void)
+static void supervisor_counts_missed_periods_as_without_data(void)
 {
     pb_sup_t s;
     pb_sup_input_t in = all_fresh();
-    pb_sup_init(&s, 1u, false);
+    pb_sup_init(&s, 2u);
+    PB_CHECK(pb_sup_period(&s, &in));
+    /* a gap of N = 2 periods, fresh data after it: tolerated */
+    in.missed = 2u;
+    PB_CHECK(!pb_sup_period(&s, &in));
+    PB_CHECK_EQ(pb_sup_state(&s), PB_SUP_RUN);
+    /* a gap of N + 1 = 3: SAFE at once, although this period's data is fresh */
+    in.missed = 3u;
+    PB_CHECK(pb_sup_period(&s, &in));
+    PB_CHECK_EQ(pb_sup_state(&s), PB_SUP_SAFE);
+    PB_CHECK_EQ(pb_sup_reason(&s), PB_SUP_REASON_IMU_TIMEOUT);
+    /* the next fresh period resumes */
+    in.missed = 0u;
+    PB_CHECK(pb_sup_period(&s, &in));
+    PB_CHECK_EQ(pb_sup_state(&s), PB_SUP_RUN);
+    /* stale periods before a gap add up: 1 without wheels, then a gap of 2 */
+    in.wheels_fresh = false;
+    PB_CHECK(!pb_sup_period(&s, &in));
+    in.wheels_fresh = true;
+    in.missed = 2u;
+    PB_CHECK(pb_sup_period(&s, &in));
+    PB_CHECK_EQ(pb_sup_reason(&s), PB_SUP_REASON_WHEELS_TIMEOUT);
+    /* a huge gap saturates, and resumes as well */
+    in.missed = 0u;
+    PB_CHECK(pb_sup_period(&s, &in));
+    in.missed = UINT16_MAX;
+    PB_CHECK(pb_sup_period(&s, &in));
+    PB_CHECK_EQ(pb_sup_state(&s), PB_SUP_SAFE);
+    in.missed = 0u;
+    PB_CHECK(pb_sup_period(&s, &in));
+    /* N = 0: every period must bring both streams, and any gap is SAFE */
+    pb_sup_init(&s, 0u);
+    PB_CHECK(pb_sup_period(&s, &in));
+    in.missed = 1u;
+    PB_CHECK(pb_sup_period(&s, &in));
+    PB_CHECK_EQ(pb_sup_state(&s), PB_SUP_SAFE);
+}
+
+static void supervisor_watches_the_wheels(void)
+{
+    pb_sup_t s;
+    pb_sup_input_t in = all_fresh();
+    pb_sup_init(&s, 1u);
     PB_CHECK(pb_sup_period(&s, &in));
     in.wheels_fresh = false;
-    for (int i = 0; i < 10; ++i) {
-        PB_CHECK(!pb_sup_period(&s, &in));
-    }
-    PB_CHECK_EQ(pb_sup_state(&s), PB_SUP_RUN);
+    PB_CHECK(!pb_sup_period(&s, &in)); /* the first period without: held */
+    PB_CHECK(pb_sup_period(&s, &in));  /* the second: SAFE */
+    PB_CHECK_EQ(pb_sup_reason(&s), PB_SUP_REASON_WHEELS_TIMEOUT);
 }
 
 /* ---- application, lockstep ---------------------------------------------- */
@@ -240,22 +323,25 @@ static void init_to_run_needs_imu_and_setpoint(void)
 
     /* wheels alone: INIT */
     pb_app_init(&S, PB_RUN_LOCKSTEP);
-    send(&S, wheels(0, 0, 0, 0u), &out);
+    wheels_sync(&S, 0, 0, 0, 0u, &out);
     PB_CHECK_EQ(status_in(&out).state, PB_STATUS_STATE_INIT);
     /* IMU and wheels, no set-point: still INIT */
     send(&S, imu(0, 0, 0, 0), &out);
-    send(&S, wheels(0, 0, 0, 1u), &out);
+    wheels_sync(&S, 0, 0, 0, 1u, &out);
     PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_INIT);
     /* set-point and wheels, no IMU since init: INIT */
     pb_app_init(&S, PB_RUN_LOCKSTEP);
     send(&S, setpoint(0, PB_SETPOINT_MODE_RUN), &out);
-    send(&S, wheels(0, 0, 0, 0u), &out);
+    wheels_sync(&S, 0, 0, 0, 0u, &out);
     PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_INIT);
-    /* IMU + SETPOINT: RUN at the next WHEELS, reported at once */
+    /* IMU + SETPOINT + WHEELS: RUN at the next SYNC (not before), reported at once */
     send(&S, imu(0, 0, 0, 0), &out);
     PB_CHECK_EQ(out.n, 0u);
     PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_INIT);
     send(&S, wheels(0, 0, 0, 1u), &out);
+    PB_CHECK_EQ(out.n, 0u); /* WHEELS is data: no period */
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_INIT);
+    send(&S, sync_msg(1u), &out);
     PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_RUN);
     PB_CHECK_EQ(status_in(&out).state, PB_STATUS_STATE_RUN); /* k = 1: sent because it changed */
     PB_CHECK_EQ(status_in(&out).reason, PB_STATUS_REASON_NONE);
@@ -268,7 +354,7 @@ static void torque_zero_until_run(void)
     pb_msg_torque_t t;
     pb_app_init(&S, PB_RUN_LOCKSTEP);
     send(&S, imu(PHI, 100, PSI, -50), &out);
-    send(&S, wheels(W, W, W, 0u), &out);
+    wheels_sync(&S, W, W, W, 0u, &out);
     t = torque_in(&out);
     PB_CHECK(torque_is_zero(&t));
     PB_CHECK_EQ(t.step, 0);
@@ -371,6 +457,14 @@ static void out_of_range_imu_faults_until_reset(void)
     uint16_t k = 1u;
 
     start_running(&S, &out);
+    /* exactly at the limit, either sign: accepted, RUN */
+    send(&S, imu_raw(PB_ANGLE_RAW_LIMIT, 0, -PB_ANGLE_RAW_LIMIT, 0), &out);
+    PB_CHECK_EQ(S.count.out_of_range, 0u);
+    step_streams(&S, false, true, k++, &out);
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_RUN);
+    t = torque_in(&out);
+    PB_CHECK(!torque_is_zero(&t));
+    /* one LSB beyond: FAULT at once, zero torque in the very next period */
     send(&S, imu_raw(PB_ANGLE_RAW_LIMIT + 1, 0, 0, 0), &out);
     PB_CHECK_EQ(out.n, 0u);
     PB_CHECK_EQ(S.count.out_of_range, 1u);
@@ -397,6 +491,21 @@ static void out_of_range_imu_faults_until_reset(void)
         PB_CHECK_EQ(pb_sup_state(&S2.sup), PB_SUP_FAULT);
     }
     /* RESET: INIT (answered), then RUN only after a new IMU */
+    /* the word's ends (a saturated sensor) fault too, and the wire range holds them */
+    {
+        const int32_t ends[] = {INT16_MIN, INT16_MAX};
+        for (unsigned i = 0u; i < 2u; ++i) {
+            pb_app_t S3;
+            pb_outbox_t out3;
+            PB_CHECK(PB_MSG_IMU_PHI_RAW_MIN <= ends[i] && ends[i] <= PB_MSG_IMU_PHI_RAW_MAX);
+            start_running(&S3, &out3);
+            send(&S3, imu_raw(ends[i], 0, 0, 0), &out3);
+            PB_CHECK_EQ(pb_sup_state(&S3.sup), PB_SUP_FAULT);
+            start_running(&S3, &out3);
+            send(&S3, imu_raw(0, 0, ends[i], 0), &out3);
+            PB_CHECK_EQ(pb_sup_state(&S3.sup), PB_SUP_FAULT);
+        }
+    }
     send(&S, setpoint(V_REF, PB_SETPOINT_MODE_RESET), &out);
     PB_CHECK_EQ(status_in(&out).state, PB_STATUS_STATE_INIT);
     PB_CHECK_EQ(status_in(&out).reason, PB_STATUS_REASON_RESET);
@@ -446,21 +555,22 @@ static void unknown_id_is_rejected_and_counted(void)
     pb_outbox_t out;
     pb_msg_t m = imu(0, 0, 0, 0);
     const uint32_t not_received[] = {0u, 0x7FFu, PB_MSG_IMU_ID + 0x100u, PB_MSG_TORQUE_ID,
-                                     PB_MSG_STATUS_ID, PB_MSG_COUNTERS_ID, PB_MSG_REJECTS_ID};
+                                     PB_MSG_STATUS_ID, PB_MSG_COUNTERS_ID, PB_MSG_REJECTS_ID,
+                                     PB_MSG_SEQUENCE_ID};
     pb_app_init(&S, PB_RUN_LOCKSTEP);
     for (unsigned i = 0u; i < sizeof not_received / sizeof not_received[0]; ++i) {
         m.can_id = not_received[i];
         send(&S, m, &out);
         PB_CHECK_EQ(out.n, 0u);
     }
-    PB_CHECK_EQ(S.count.unknown_id, 7u);
-    PB_CHECK_EQ(S.count.rx_rejected, 7u);
+    PB_CHECK_EQ(S.count.unknown_id, 8u);
+    PB_CHECK_EQ(S.count.rx_rejected, 8u);
     PB_CHECK_EQ(S.count.rx_ok, 0u);
     PB_CHECK(!S.imu_seen);
-    send(&S, wheels(0, 0, 0, 0u), &out);
-    PB_CHECK_EQ(rejects_in(&out).unknown_id, 7);
-    PB_CHECK_EQ(counters_in(&out).rx_rejected, 7);
-    PB_CHECK_EQ(counters_in(&out).rx_ok, 1);
+    wheels_sync(&S, 0, 0, 0, 0u, &out);
+    PB_CHECK_EQ(rejects_in(&out).unknown_id, 8);
+    PB_CHECK_EQ(counters_in(&out).rx_rejected, 8);
+    PB_CHECK_EQ(counters_in(&out).rx_ok, 2);
 }
 
 static void bad_length_is_rejected_and_counted(void)
@@ -483,11 +593,15 @@ static void bad_length_is_rejected_and_counted(void)
     m = wheels(0, 0, 0, 0u);
     m.len = 255u; /* longer than a CAN data field: only data[0..7] exists */
     send(&S, m, &out);
-    PB_CHECK_EQ(S.count.bad_length, 4u);
-    PB_CHECK_EQ(S.count.rx_rejected, 4u);
+    m = sync_msg(0u);
+    m.len = 1u;
+    send(&S, m, &out);
+    PB_CHECK_EQ(out.n, 0u); /* a rejected SYNC is not a period */
+    PB_CHECK_EQ(S.count.bad_length, 5u);
+    PB_CHECK_EQ(S.count.rx_rejected, 5u);
     PB_CHECK(!S.imu_seen && !S.setpoint_seen);
-    send(&S, wheels(0, 0, 0, 0u), &out);
-    PB_CHECK_EQ(rejects_in(&out).bad_length, 4);
+    wheels_sync(&S, 0, 0, 0, 0u, &out);
+    PB_CHECK_EQ(rejects_in(&out).bad_length, 5);
     PB_CHECK_EQ(rejects_in(&out).unknown_id, 0);
     PB_CHECK_EQ(rejects_in(&out).out_of_range, 0);
 }
@@ -503,39 +617,161 @@ static void step_gap_counts_seq_gaps(void)
     PB_CHECK_EQ(S.count.seq_gaps, 0u);
     send(&S, wheels(0, 0, 0, 504u), &out); /* 502, 503 missing */
     PB_CHECK_EQ(S.count.seq_gaps, 2u);
+    send(&S, wheels(0, 0, 0, 30000u), &out); /* a gap just under half the window */
+    send(&S, wheels(0, 0, 0, 60000u), &out);
     send(&S, wheels(0, 0, 0, 65535u), &out);
     send(&S, wheels(0, 0, 0, 0u), &out); /* wraps: consecutive */
-    PB_CHECK_EQ(S.count.seq_gaps, 2u + (65535u - 504u - 1u));
-    send(&S, wheels(0, 0, 0, 0u), &out); /* a repeat counts 2^16 - 1 */
-    PB_CHECK_EQ(S.count.seq_gaps, 2u + (65535u - 504u - 1u) + 65535u);
+    PB_CHECK_EQ(S.count.seq_gaps, 2u + (65535u - 504u - 3u));
+    /* a repeat and an older STEP are dropped: counted apart, SEQ_GAPS unchanged */
+    send(&S, wheels(0, 0, 0, 0u), &out);
+    send(&S, wheels(0, 0, 0, 65000u), &out);
+    PB_CHECK_EQ(S.count.seq_gaps, 2u + (65535u - 504u - 3u));
+    PB_CHECK_EQ(S.count.duplicates, 1u);
+    PB_CHECK_EQ(S.count.late, 1u);
+    PB_CHECK_EQ(S.count.rx_ok, 7u); /* the repeat and the older one are not */
     /* the port's serial gaps add to the same counter, sent mod 2^16 */
     pb_app_count_seq_gap(&S, 3u);
-    PB_CHECK_EQ(S.count.seq_gaps, 2u + (65535u - 504u - 1u) + 65535u + 3u);
+    PB_CHECK_EQ(S.count.seq_gaps, 2u + (65535u - 504u - 3u) + 3u);
     send(&S, wheels(0, 0, 0, 100u), &out); /* 99 more */
-    PB_CHECK_EQ(counters_in(&out).seq_gaps,
-                (2u + (65535u - 504u - 1u) + 65535u + 3u + 99u) % 65536u);
+    send(&S, sync_msg(100u), &out);        /* the first SYNC: no gap */
+    PB_CHECK_EQ(counters_in(&out).seq_gaps, (2u + (65535u - 504u - 3u) + 3u + 99u) % 65536u);
     /* after a link timeout or a reset a new run may start anywhere */
     {
         const uint32_t before = S.count.seq_gaps;
         pb_app_on_link_timeout(&S, &out);
         send(&S, wheels(0, 0, 0, 7u), &out);
+        send(&S, sync_msg(2u), &out);
         PB_CHECK_EQ(S.count.seq_gaps, before);
         send(&S, wheels(0, 0, 0, 9u), &out);
-        PB_CHECK_EQ(S.count.seq_gaps, before + 1u);
+        send(&S, sync_msg(4u), &out);
+        PB_CHECK_EQ(S.count.seq_gaps, before + 2u);
+        PB_CHECK_EQ(S.count.missed_periods, 1u);
     }
     {
         pb_app_t R;
         start_running(&R, &out);
-        step(&R, false, 100u, &out);
-        PB_CHECK_EQ(R.count.seq_gaps, 99u);
-        for (unsigned i = 0u; i < PB_WATCHDOG_PERIODS; ++i) {
-            step(&R, false, (uint16_t)(101u + i), &out);
-        }
+        step(&R, true, 100u, &out); /* 99 WHEELS and 99 SYNC missing */
+        PB_CHECK_EQ(R.count.seq_gaps, 2u * 99u);
+        PB_CHECK_EQ(R.count.missed_periods, 99u);
         PB_CHECK_EQ(pb_sup_state(&R.sup), PB_SUP_SAFE);
         send(&R, setpoint(V_REF, PB_SETPOINT_MODE_RESET), &out);
         step(&R, true, 0u, &out);
-        PB_CHECK_EQ(R.count.seq_gaps, 99u);
+        PB_CHECK_EQ(R.count.seq_gaps, 2u * 99u);
     }
+}
+
+static void duplicated_wheels_is_dropped_and_counted(void)
+{
+    pb_app_t S, ref;
+    pb_outbox_t out, out_ref;
+    start_running(&S, &out);
+    start_running(&ref, &out_ref);
+    for (uint16_t k = 1u; k < 50u; ++k) {
+        const uint32_t gaps = S.count.seq_gaps;
+        const uint32_t ok = S.count.rx_ok;
+        send(&S, imu(PHI, 100, PSI, -50), &out);
+        send(&S, wheels(W, W, W, k), &out);
+        /* the same frame again, then one with the same STEP but other speeds: neither is taken */
+        send(&S, wheels(W, W, W, k), &out);
+        send(&S, wheels(-W, 0, W, k), &out);
+        PB_CHECK_EQ(out.n, 0u);
+        send(&S, sync_msg(k), &out);
+        step(&ref, true, k, &out_ref);
+        PB_CHECK_EQ((uint32_t)torque_in(&out).tau1, (uint32_t)torque_in(&out_ref).tau1);
+        PB_CHECK_EQ((uint32_t)torque_in(&out).tau3, (uint32_t)torque_in(&out_ref).tau3);
+        PB_CHECK_EQ(S.omega[0], W);
+        PB_CHECK_EQ(S.count.duplicates, 2u * k);
+        PB_CHECK_EQ(S.count.seq_gaps, gaps); /* never down, and a repeat is no gap */
+        PB_CHECK_EQ(S.count.rx_ok, ok + 3u);
+    }
+    /* the port's own duplicates (a repeated serial sequence number) count in the same place */
+    pb_app_count_duplicate(&S);
+    pb_app_count_duplicate(NULL);
+    step(&S, true, 50u, &out); /* k % 100 == 50: SEQUENCE */
+    PB_CHECK_EQ(sequence_in(&out).duplicates, 2 * 49 + 1);
+    PB_CHECK_EQ(sequence_in(&out).late, 0);
+}
+
+static void repeated_or_older_sync_runs_no_period(void)
+{
+    pb_app_t S, ref;
+    pb_outbox_t out, out_ref;
+    start_running(&S, &out);
+    start_running(&ref, &out_ref);
+    for (uint16_t k = 1u; k < 20u; ++k) {
+        step(&S, true, k, &out);
+        step(&ref, true, k, &out_ref);
+        send(&S, sync_msg(k), &out); /* a repeat */
+        PB_CHECK_EQ(out.n, 0u);
+        send(&S, sync_msg((uint16_t)(k - 1u)), &out); /* older */
+        PB_CHECK_EQ(out.n, 0u);
+        send(&S, sync_msg((uint16_t)(k + 0x8000u)), &out); /* 2^15 ahead is older: half the window */
+        PB_CHECK_EQ(out.n, 0u);
+    }
+    step(&S, true, 20u, &out);
+    step(&ref, true, 20u, &out_ref);
+    PB_CHECK_EQ((uint32_t)torque_in(&out).tau2, (uint32_t)torque_in(&out_ref).tau2); /* no extra period ran */
+    PB_CHECK_EQ(S.count.duplicates, 19u);
+    PB_CHECK_EQ(S.count.late, 2u * 19u);
+    PB_CHECK_EQ(S.count.seq_gaps, 0u);
+    PB_CHECK_EQ(S.count.missed_periods, 0u);
+    /* 2^15 - 1 ahead is new: a gap of 2^15 - 2 periods */
+    send(&S, sync_msg((uint16_t)(20u + 0x7FFFu)), &out);
+    PB_CHECK_EQ(torque_in(&out).step, 20 + 0x7FFF);
+    PB_CHECK_EQ(S.count.missed_periods, 0x7FFEu);
+}
+
+static void missed_syncs_count_as_periods_without_data(void)
+{
+    pb_app_t S;
+    pb_outbox_t out;
+    pb_msg_torque_t t;
+    uint16_t k;
+    /* N periods lost: fresh data at the next SYNC, RUN goes on */
+    start_running(&S, &out);
+    step(&S, true, (uint16_t)(1u + PB_WATCHDOG_PERIODS), &out);
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_RUN);
+    t = torque_in(&out);
+    PB_CHECK(!torque_is_zero(&t));
+    PB_CHECK_EQ(S.count.missed_periods, PB_WATCHDOG_PERIODS);
+    /* N + 1 lost: the first SYNC after the gap answers SAFE and zero torque, the next RUN */
+    k = (uint16_t)(2u + 2u * PB_WATCHDOG_PERIODS + 1u);
+    step(&S, true, k, &out);
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_SAFE);
+    PB_CHECK_EQ(status_in(&out).state, PB_STATUS_STATE_SAFE);
+    PB_CHECK_EQ(status_in(&out).reason, PB_STATUS_REASON_IMU_TIMEOUT);
+    t = torque_in(&out);
+    PB_CHECK(torque_is_zero(&t));
+    PB_CHECK_EQ(t.step, k);
+    step(&S, true, (uint16_t)(k + 1u), &out);
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_RUN);
+    t = torque_in(&out);
+    PB_CHECK(!torque_is_zero(&t));
+    PB_CHECK_EQ(S.count.missed_periods, 2u * PB_WATCHDOG_PERIODS + 1u);
+    PB_CHECK_EQ(S.count.seq_gaps, 2u * (2u * PB_WATCHDOG_PERIODS + 1u)); /* WHEELS and SYNC stamps */
+}
+
+static void wheels_lost_in_lockstep_goes_safe(void)
+{
+    pb_app_t S;
+    pb_outbox_t out;
+    pb_msg_torque_t t;
+    uint16_t k = 1u;
+    start_running(&S, &out);
+    /* IMU and SYNC go on, WHEELS stops: N periods held, then WHEELS_TIMEOUT */
+    for (unsigned i = 0u; i < PB_WATCHDOG_PERIODS; ++i, ++k) {
+        step_streams(&S, true, false, k, &out);
+        t = torque_in(&out);
+        PB_CHECK(!torque_is_zero(&t));
+    }
+    step_streams(&S, true, false, k, &out);
+    PB_CHECK_EQ(status_in(&out).state, PB_STATUS_STATE_SAFE);
+    PB_CHECK_EQ(status_in(&out).reason, PB_STATUS_REASON_WHEELS_TIMEOUT);
+    t = torque_in(&out);
+    PB_CHECK(torque_is_zero(&t));
+    /* WHEELS again (with a STEP gap): RUN */
+    step(&S, true, ++k, &out);
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_RUN);
 }
 
 static void torque_is_last_in_the_outbox(void)
@@ -550,7 +786,8 @@ static void torque_is_last_in_the_outbox(void)
     PB_CHECK_EQ(out.msg[2].can_id, PB_MSG_REJECTS_ID);
     PB_CHECK_EQ(out.msg[3].can_id, PB_MSG_TORQUE_ID);
     for (uint16_t k = 1u; k <= 200u; ++k) {
-        const unsigned expected = 1u + ((k % 10u == 0u) ? 1u : 0u) + ((k % 100u == 0u) ? 2u : 0u);
+        const unsigned expected = 1u + ((k % 10u == 0u) ? 1u : 0u) + ((k % 100u == 0u) ? 2u : 0u)
+                                  + ((k % 100u == 50u) ? 1u : 0u);
         step(&S, true, k, &out);
         PB_CHECK_EQ(out.n, expected);
         PB_CHECK(out.n >= 1u && out.msg[out.n - 1u].can_id == PB_MSG_TORQUE_ID);
@@ -622,11 +859,11 @@ static void counters_count_every_outcome_and_wrap_on_the_wire(void)
     }
     pb_app_count_overrun(&S);
     pb_app_count_overrun(&S);
-    send(&S, wheels(0, 0, 0, 0u), &out);
+    wheels_sync(&S, 0, 0, 0, 0u, &out);
     PB_CHECK_EQ(rejects_in(&out).bad_frame, 3);
     PB_CHECK_EQ(counters_in(&out).rx_rejected, 3);
     PB_CHECK_EQ(counters_in(&out).overruns, 2);
-    PB_CHECK_EQ(counters_in(&out).rx_ok, 1);
+    PB_CHECK_EQ(counters_in(&out).rx_ok, 2);
     /* near the top: internal counters saturate, the wire carries v mod 2^16 */
     S.count.rx_ok = 65536u + 10u;
     S.count.overruns = UINT32_MAX;
@@ -636,10 +873,17 @@ static void counters_count_every_outcome_and_wrap_on_the_wire(void)
     S.count.seq_gaps = UINT32_MAX - 1u;
     pb_app_count_seq_gap(&S, 5u);
     PB_CHECK_EQ(S.count.seq_gaps, UINT32_MAX);
-    send(&S, wheels(0, 0, 0, 100u), &out); /* a STEP gap of 99 on a saturated counter */
+    wheels_sync(&S, 0, 0, 0, 100u, &out); /* a STEP gap of 99 on a saturated counter */
     PB_CHECK_EQ(S.count.seq_gaps, UINT32_MAX);
-    PB_CHECK_EQ(counters_in(&out).rx_ok, 10 + 1);
+    PB_CHECK_EQ(counters_in(&out).rx_ok, 10 + 2);
     PB_CHECK_EQ(counters_in(&out).overruns, 0xFFFF);
+    /* SEQUENCE wraps the same way */
+    S.count.duplicates = 65536u + 4u;
+    S.count.missed_periods = UINT32_MAX;
+    wheels_sync(&S, 0, 0, 0, 150u, &out);
+    PB_CHECK_EQ(S.count.missed_periods, UINT32_MAX);
+    PB_CHECK_EQ(sequence_in(&out).duplicates, 4);
+    PB_CHECK_EQ(sequence_in(&out).missed_periods, 0xFFFF);
 }
 
 /* ---- application, realtime ---------------------------------------------- */
@@ -657,6 +901,11 @@ static void realtime_ticks_run_periods_and_watch_the_wheels(void)
     PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_RUN);
     PB_CHECK_EQ(torque_in(&out).step, 0); /* the firmware's own tick counter */
     PB_CHECK_EQ(out.n, 4u);
+    /* a SYNC in realtime is counted and ignored: no period, no answer */
+    send(&S, sync_msg(1u), &out);
+    PB_CHECK_EQ(out.n, 0u);
+    PB_CHECK_EQ(S.count.sync_ignored, 1u);
+    PB_CHECK_EQ(S.tick, 1u);
     /* IMU keeps coming, wheels stop: N ticks tolerated, then WHEELS_TIMEOUT */
     for (unsigned i = 0u; i < PB_WATCHDOG_PERIODS; ++i) {
         pb_msg_torque_t t;
@@ -684,7 +933,7 @@ static void null_arguments_are_harmless(void)
 {
     pb_app_t S;
     pb_outbox_t out;
-    pb_msg_t m = wheels(0, 0, 0, 0u);
+    pb_msg_t m = sync_msg(0u);
     pb_app_init(NULL, PB_RUN_LOCKSTEP);
     pb_app_init(&S, (pb_run_mode_t)7); /* unknown mode: lockstep */
     PB_CHECK_EQ(S.mode, PB_RUN_LOCKSTEP);
@@ -703,7 +952,8 @@ static void null_arguments_are_harmless(void)
 int main(void)
 {
     PB_RUN(supervisor_follows_its_transition_table);
-    PB_RUN(supervisor_in_lockstep_does_not_watch_wheels);
+    PB_RUN(supervisor_counts_missed_periods_as_without_data);
+    PB_RUN(supervisor_watches_the_wheels);
     PB_RUN(init_to_run_needs_imu_and_setpoint);
     PB_RUN(torque_zero_until_run);
     PB_RUN(run_torque_is_the_control_step_of_the_latest_inputs);
@@ -715,6 +965,10 @@ int main(void)
     PB_RUN(unknown_id_is_rejected_and_counted);
     PB_RUN(bad_length_is_rejected_and_counted);
     PB_RUN(step_gap_counts_seq_gaps);
+    PB_RUN(duplicated_wheels_is_dropped_and_counted);
+    PB_RUN(repeated_or_older_sync_runs_no_period);
+    PB_RUN(missed_syncs_count_as_periods_without_data);
+    PB_RUN(wheels_lost_in_lockstep_goes_safe);
     PB_RUN(torque_is_last_in_the_outbox);
     PB_RUN(status_answers_setpoint_with_design_hash);
     PB_RUN(reset_in_run_only_sets_the_setpoint);

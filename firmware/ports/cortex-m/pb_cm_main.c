@@ -9,15 +9,16 @@
  *     good frame becomes a pb_msg_t with can_id =
  *     pb_msg_can_id_of_serial(msg_id) (0 for an unknown id: the app counts
  *     UNKNOWN_ID); every frame the parser drops is pb_app_count_bad_frame;
- *     the sender's sequence number is checked as on the host: a gap of
- *     1..127 is pb_app_count_seq_gap, a larger one (a repeat, a reorder, a
- *     restarted sender) is not counted, and the first frame after boot, a
- *     HELLO or a link timeout sets the reference;
+ *     the sender's sequence number is checked as on the host: a repeat of
+ *     the last one is dropped (pb_app_count_duplicate: a link that delivers
+ *     a frame twice), a gap of 1..127 is pb_app_count_seq_gap, a larger one
+ *     (a reorder, a restarted sender) is not counted, and the first frame
+ *     after boot, a HELLO or a link timeout sets the reference;
  *   - what the app answers is sent at once, in order, one frame per
  *     message (msg_id = can_id & 0xFF, this end's own sequence number);
  *     a frame that cannot be written within PB_CM_TX_WAIT_TICKS periods is
  *     dropped, and the next one starts with an extra 0x00;
- *   - lockstep: a WHEELS message runs the period inside pb_app_on_message;
+ *   - lockstep: a SYNC message runs the period inside pb_app_on_message;
  *     realtime: every SysTick interrupt (PB_CONTROL_PERIOD_US) is a period;
  *     the input that has arrived is handled first, then pb_app_on_tick; a
  *     period found late by one or more whole periods counts one overrun
@@ -257,9 +258,13 @@ static void on_frame(const pb_frame_t *f)
         on_hello(f);
         return;
     }
+    if (port.have_rx_seq && f->seq == port.rx_seq) {
+        pb_app_count_duplicate(&port.app); /* the same frame twice: delivered once */
+        return;
+    }
     if (port.have_rx_seq) {
         const uint8_t gap = pb_seq_gap(port.rx_seq, f->seq);
-        if (gap > 0u && gap < 128u) { /* >= 128: repeated or reordered, not lost */
+        if (gap > 0u && gap < 128u) { /* >= 128: reordered or a restarted sender, not lost */
             pb_app_count_seq_gap(&port.app, gap);
         }
     }

@@ -67,6 +67,9 @@ static int drain(loop_t *S)
         if (rx.seq_gaps > 0u) {
             pb_app_count_seq_gap(S->app, rx.seq_gaps);
         }
+        for (unsigned j = 0u; j < rx.duplicates; ++j) {
+            pb_app_count_duplicate(S->app);
+        }
         if (rx.got_msg) {
             pb_app_on_message(S->app, &rx.msg, &out);
             send_all(S, &out);

@@ -38,7 +38,7 @@
 #define PB_HOST_POLL_MAX_MS 100
 
 typedef struct {
-    pb_run_mode_t mode;       /**< lockstep: WHEELS drive the period; realtime: the clock does */
+    pb_run_mode_t mode;       /**< lockstep: SYNC drives the period; realtime: the clock does */
     uint32_t period_us;       /**< realtime control period, > 0 (PB_CONTROL_PERIOD_US) */
     uint32_t link_timeout_ms; /**< silence before pb_app_on_link_timeout, > 0 (PB_LINK_TIMEOUT_MS) */
 } pb_host_config_t;

@@ -21,6 +21,7 @@ typedef struct {
     pb_msg_t msg;        /**< can_id 0 when the link's id maps to no message */
     unsigned bad_frames; /**< frames the link dropped in this call */
     unsigned seq_gaps;   /**< frames missed by sequence number, found in this call */
+    unsigned duplicates; /**< frames dropped because their sequence number repeated the last */
     size_t bytes;        /**< bytes read in this call: any of them is link activity */
 } pb_link_rx_t;
 

@@ -49,10 +49,14 @@ static int serial_recv(pb_link_t *L, pb_link_rx_t *rx)
     drops = parser_drops(&S->parser);
     rx->bad_frames = (unsigned)(drops - S->dropped_seen);
     S->dropped_seen = drops;
+    if (got && S->have_rx_seq && frame.seq == S->rx_seq) {
+        rx->duplicates = 1u; /* the same frame twice (a link that repeats): delivered once */
+        return 1;
+    }
     if (got) {
         if (S->have_rx_seq) {
             const uint8_t gap = pb_seq_gap(S->rx_seq, frame.seq);
-            rx->seq_gaps = (gap < 128u) ? gap : 0u; /* >= 128: repeated or reordered, not lost */
+            rx->seq_gaps = (gap < 128u) ? gap : 0u; /* >= 128: reordered or a restarted sender, not lost */
         }
         S->rx_seq = frame.seq;
         S->have_rx_seq = true;

@@ -6,9 +6,11 @@
  * with can_id = pb_msg_can_id_of_serial(msg_id) (0 for an unknown serial
  * id, which the application counts as UNKNOWN_ID). Every frame the parser
  * drops is reported as a bad frame. The sender's sequence number is
- * checked: a gap of 1..127 frames is reported as seq_gaps; a larger one
- * (a repeated or reordered frame, or a restarted sender) is not counted,
- * and the first frame, and the first after a resync, sets the reference.
+ * checked: a repeat of the last one is dropped and reported as a duplicate
+ * (the same frame twice is delivered once); a gap of 1..127 frames is
+ * reported as seq_gaps; a larger one (a reordered frame, or a restarted
+ * sender) is not counted, and the first frame, and the first after a
+ * resync, sets the reference.
  *
  * Send: each message is one frame with msg_id = can_id & 0xFF and this
  * end's own sequence number (+1 per frame, wrapping). Writes are
