@@ -14,8 +14,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from designer.errors import ConfigError
-from designer.tomlfile import parse_validated
+from designer.errors import ConfigError, shown
+from designer.tomlfile import parse_validated, read_text
 
 
 def _positive(v: float) -> str | None:
@@ -28,6 +28,24 @@ def _non_negative(v: float) -> str | None:
 
 def _finite(v: float) -> str | None:
     return None
+
+
+def _float_range(lo: float, hi: float, why: str) -> Callable[[float], str | None]:
+    def check(v: float) -> str | None:
+        if v <= 0 < lo:
+            return "must be > 0"
+        return None if lo <= v <= hi else f"must be from {lo:g} to {hi:g} ({why})"
+    return check
+
+
+# Bounds on what sizes time or leaves the model's range; tests/hostile/configs holds files beyond each.
+RATE_RANGE_HZ = (1.0, 100_000.0)
+"""The firmware's period is whole microseconds (``PB_CONTROL_PERIOD_US``): above 100 kHz it is 10 us or less and
+rounds by up to 5 %; below 1 Hz one step outlasts a whole scenario, and the sampled-loop search band of
+designer/sampled.py (0.1 Hz to 10 MHz) holds the whole range."""
+MAX_FLOW_MPS = 10.0
+"""|V_f| at most: water mains are designed for about 1-3 m/s and 10 m/s is beyond any pipe's rating; a flow of
+1e300 m/s makes the drag of eq. (1) overflow to inf and the simulated robot NaN."""
 
 
 def _one_of(*choices: str) -> Callable[[Any], str | None]:
@@ -62,7 +80,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "pipe": {
         "diameter_m": Key("float", _positive, "pipe diameter D"),
-        "flow_velocity_mps": Key("float", _finite, "flow velocity V_f, along +x"),
+        "flow_velocity_mps": Key("float", lambda v: None if abs(v) <= MAX_FLOW_MPS else
+                                 f"must be within +-{MAX_FLOW_MPS:g} m/s (water mains run at 1-3 m/s)",
+                                 "flow velocity V_f, along +x"),
     },
     "drag": {
         "water_density_kgpm3": Key("float", _positive, "rho in eq. (1)"),
@@ -82,7 +102,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "integrator_limit_Nm": Key("float", _positive, "integrator clamp"),
     },
     "control": {
-        "rate_hz": Key("float", _positive, "control rate f_s"),
+        "rate_hz": Key("float", _float_range(*RATE_RANGE_HZ, "the firmware's period is whole microseconds"),
+                       "control rate f_s"),
         "torque_limit_Nm": Key("float", _positive, "per-wheel torque saturation"),
     },
     "ranges": {
@@ -98,12 +119,14 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "rounding": Key("str", _one_of("nearest", "floor"), "rounding of every right shift"),
     },
     "firmware": {
-        "watchdog_periods": Key("int", _int_range(1, 1000), "control periods without a sensor frame before SAFE"),
+        "watchdog_periods": Key("int", _int_range(0, 1000), "control periods a watched stream may miss; SAFE in the next"),
         "link_timeout_ms": Key("int", _int_range(1, 60000), "wall-clock silence before the host firmware goes SAFE"),
     },
 }
 
 MATRIX_SIZES = {"Q": 4, "R": 3}
+MAX_FILE_BYTES = 2**20
+"""A config file is about 2 kB; 1 MiB is 500 times that, and a bigger file is refused before it is read."""
 
 
 @dataclass(frozen=True)
@@ -140,34 +163,47 @@ class Config:
         return validate(raw, self.source)
 
 
+def _key(name: str) -> str:
+    """A key as the file spells it, or its bounded repr when it is long or holds control characters."""
+    return name if name.isprintable() and len(name) <= 60 else shown(name)
+
+
 def _suggest(name: str, choices: list[str]) -> str:
     close = difflib.get_close_matches(name, choices, n=1)
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
+def _float(v: int | float) -> float:
+    """``float(v)``, inf for an integer beyond the float range (``robot.mass_kg = 10**400``)."""
+    try:
+        return float(v)
+    except OverflowError:
+        return math.inf
+
+
 def _coerce(where: str, key: Key, value: Any, name: str) -> Any:
     if key.kind == "float":
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where}: must be a number, got {value!r}")
+            raise ConfigError(f"{where}: must be a number, got {shown(value)}")
+        if not math.isfinite(_float(value)):
+            raise ConfigError(f"{where}: must be finite, got {shown(value)}")
         value = float(value)
-        if not math.isfinite(value):
-            raise ConfigError(f"{where}: must be finite, got {value!r}")
         return value
     if key.kind == "int":
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: must be an integer, got {value!r}")
+            raise ConfigError(f"{where}: must be an integer, got {shown(value)}")
         return value
     if key.kind == "str":
         if not isinstance(value, str):
-            raise ConfigError(f"{where}: must be a string, got {value!r}")
+            raise ConfigError(f"{where}: must be a string, got {shown(value)}")
         return value
     return _coerce_matrix(where, value, MATRIX_SIZES[name])
 
 
 def _coerce_matrix(where: str, value: Any, n: int) -> list[list[float]]:
     def number(v: Any) -> float:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ConfigError(f"{where}: entries must be finite numbers, got {v!r}")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(_float(v)):
+            raise ConfigError(f"{where}: entries must be finite numbers, got {shown(v)}")
         return float(v)
 
     if not isinstance(value, list) or not value:
@@ -205,7 +241,7 @@ def validate(raw: dict[str, Any], source: str) -> Config:
     values: dict[str, dict[str, Any]] = {}
     for section in raw:
         if section not in SCHEMA:
-            raise ConfigError(f"[{section}]: unknown section{_suggest(section, list(SCHEMA))}")
+            raise ConfigError(f"[{_key(section)}]: unknown section{_suggest(section, list(SCHEMA))}")
         if not isinstance(raw[section], dict):
             raise ConfigError(f"{section}: must be a table [{section}]")
     for section, keys in SCHEMA.items():
@@ -214,7 +250,7 @@ def validate(raw: dict[str, Any], source: str) -> Config:
             raise ConfigError(f"[{section}]: missing section")
         for name in given:
             if name not in keys:
-                raise ConfigError(f"{section}.{name}: unknown key{_suggest(name, list(keys))}")
+                raise ConfigError(f"{section}.{_key(name)}: unknown key{_suggest(name, list(keys))}")
         values[section] = {}
         for name, key in keys.items():
             where = f"{section}.{name}"
@@ -223,7 +259,7 @@ def validate(raw: dict[str, Any], source: str) -> Config:
             value = _coerce(where, key, given[name], name)
             problem = key.check(value)
             if problem:
-                raise ConfigError(f"{where}: {problem}, got {value!r}")
+                raise ConfigError(f"{where}: {problem}, got {shown(value)}")
             values[section][name] = value
     _check_weights(values["lqr"])
     _check_consistency(values)
@@ -277,12 +313,8 @@ def load(path: str | Path | None = None, preset: str | None = None) -> Config:
     """Load a config file, or a preset (``paper`` when neither is given)."""
     if path is not None:
         p = Path(path)
-        try:
-            text = p.read_text()
-        except FileNotFoundError:
-            raise ConfigError(f"{p}: no such config file; start one with `pipebot presets paper > {p.name}`") from None
-        except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"{p}: cannot read the config file ({exc.__class__.__name__})") from None
+        text = read_text(p, "config file", ConfigError, MAX_FILE_BYTES,
+                         missing=f"; start one with `pipebot presets paper > {p.name}`")
         return parse(text, str(p))
     name = preset or "paper"
     return parse(preset_text(name), f"preset {name}")

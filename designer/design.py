@@ -68,6 +68,23 @@ def _clean(obj: Any) -> Any:
     return obj
 
 
+def _check_finite(obj: Any, where: str) -> None:
+    """Refuse a design holding inf or NaN (json.dumps would write ``NaN``, which is not JSON, into design.json)."""
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            _check_finite(v, f"{where}.{k}")
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            _check_finite(v, f"{where}[{i}]")
+    elif isinstance(obj, float) and not np.isfinite(obj):
+        raise DesignError(f"{where} came out {obj!r}: some config value is too extreme for the model")
+
+
+def _radius(r: float) -> str:
+    """A spectral radius for a message: 4 decimals, or 4 digits when it is huge (``pid.kp = 1e300``)."""
+    return f"{r:.4f}" if abs(r) < 1e4 else f"{r:.4g}"
+
+
 def _poles(values: np.ndarray) -> list[list[float]]:
     """Poles as sorted ``[re, im]`` pairs (JSON has no complex numbers)."""
     vals = sorted(np.asarray(values, dtype=complex), key=lambda z: (round(z.real, 9), round(z.imag, 9)))
@@ -104,7 +121,7 @@ def make_design(cfg: Config, discrete: bool = False) -> Design:
         hint = f"it is stable from {lqr_min:.2f} Hz: raise --rate to at least that, or use --discrete" \
             if lqr_min else "it is unstable at every rate: change lqr.Q or lqr.R"
         raise DesignError(f"the sampled stabilizer loop is unstable at {rate:g} Hz "
-                          f"(spectral radius {at_rate.spectral_radius:.4f}); {hint}")
+                          f"(spectral radius {_radius(at_rate.spectral_radius)}); {hint}")
 
     pid = discretize(cfg)
     plant_gain = 3.0 / (params.mass_kg * params.wheel_radius_m)
@@ -114,7 +131,7 @@ def make_design(cfg: Config, discrete: bool = False) -> Design:
         hint = f"it is stable from {vel_min:.2f} Hz: raise --rate to at least that" if vel_min \
             else "it is unstable at every rate"
         raise DesignError(f"the sampled velocity loop is unstable at {rate:g} Hz (spectral radius "
-                          f"{vel_radius:.4f}); {hint}, or lower pid.kp, pid.ki, pid.kd")
+                          f"{_radius(vel_radius)}); {hint}, or lower pid.kp, pid.ki, pid.kd")
 
     fixed = choose(cfg, K, pid)
     quant = quantization_report(fixed, K, pid, params.wheel_radius_m)
@@ -154,5 +171,6 @@ def make_design(cfg: Config, discrete: bool = False) -> Design:
         "fixed_point": {**fixed.as_dict(), "specialised_step": step_plan(fixed).as_dict()},
         "quantization": quant,
     })
+    _check_finite(doc, "design")
     doc["design_hash"] = design_hash(doc)
     return Design(doc, params, lqr, pid, fixed)

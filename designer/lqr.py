@@ -1,7 +1,9 @@
 """LQR gains for the stabilizer, eqs. (5)-(8), continuous and sampled."""
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
+from typing import Iterator
 
 import control
 import numpy as np
@@ -31,6 +33,29 @@ class LqrResult:
     discrete: bool
 
 
+@contextlib.contextmanager
+def _riccati(what: str) -> Iterator[None]:
+    """Tell a Riccati solver's failure as a :class:`DesignError` that names the weights.
+
+    scipy's solvers raise LinAlgError when the weights are so far apart that the Hamiltonian pencil has
+    eigenvalues on (or, in floating point, too near) the imaginary axis or the solution is not finite:
+    ``lqr.R = 1e-300``, ``lqr.Q = 1e308``. Their floating-point warnings are silenced: the failure is the message.
+    """
+    try:
+        with np.errstate(all="ignore"):
+            yield
+    except (np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:
+        raise DesignError(f"{what} has no finite solution for these weights ({' '.join(str(exc).split())}); "
+                          "bring the entries of lqr.Q and lqr.R closer to each other") from None
+
+
+def _finite_gain(k: np.ndarray, what: str) -> np.ndarray:
+    if not np.all(np.isfinite(k)):
+        raise DesignError(f"{what} gave a gain K that is not finite; bring the entries of lqr.Q and lqr.R "
+                          "closer to each other")
+    return np.asarray(k)
+
+
 def check_controllable(a: np.ndarray, b: np.ndarray) -> None:
     """Raise :class:`DesignError` if ``(A, B)`` is not controllable."""
     rank = np.linalg.matrix_rank(control.ctrb(a, b))
@@ -43,8 +68,9 @@ def check_controllable(a: np.ndarray, b: np.ndarray) -> None:
 def continuous_lqr(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray) -> LqrResult:
     """Minimize ``J = int_0^inf x^T Q x + u^T R u dt`` (eq. 5) with python-control's ``lqr``."""
     check_controllable(a, b)
-    k, p, e = control.lqr(a, b, q, r)
-    return LqrResult(np.asarray(k), np.asarray(p), np.asarray(e), False)
+    with _riccati("the continuous Riccati equation (eq. 8)"):
+        k, p, e = control.lqr(a, b, q, r)
+    return LqrResult(_finite_gain(k, "lqr"), np.asarray(p), np.asarray(e), False)
 
 
 def zoh(a: np.ndarray, b: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
@@ -63,5 +89,6 @@ def discrete_lqr(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray, ts:
     """
     check_controllable(a, b)
     ad, bd = zoh(a, b, ts)
-    k, p, e = control.dlqr(ad, bd, q, r)
-    return LqrResult(np.asarray(k), np.asarray(p), np.asarray(e), True)
+    with _riccati(f"the discrete Riccati equation at {1.0 / ts:g} Hz"):
+        k, p, e = control.dlqr(ad, bd, q, r)
+    return LqrResult(_finite_gain(k, "dlqr"), np.asarray(p), np.asarray(e), True)
