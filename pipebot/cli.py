@@ -9,10 +9,10 @@ import argparse
 import sys
 
 from designer import __version__
-from pipebot.commands import build, can_hub, design, generate, hil, presets, reproduce
+from pipebot.commands import build, can_hub, design, faults, generate, hil, presets, reproduce
 from designer.errors import UserError
 
-COMMANDS = (reproduce, design, generate, build, hil, can_hub, presets)
+COMMANDS = (reproduce, faults, design, generate, build, hil, can_hub, presets)
 
 # The exit status of a user error.
 USAGE_ERROR = 2

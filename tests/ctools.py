@@ -7,9 +7,11 @@ drop an executable into the source tree. Every subprocess wait is bounded.
 """
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -128,16 +130,187 @@ def run(
                           timeout=timeout, check=False)
 
 
-def sanitizers_work(cc: str, workdir: Path) -> bool:
-    """Whether `cc` can build and run an ASan+UBSan program here."""
-    src = workdir / "sanitizer_probe.c"
-    src.write_text("int main(void) { return 0; }\n")
+PROBE_SOURCE = """\
+#include <stdio.h>
+#include <stdlib.h>
+
+/* One heap block written and freed, one signed multiply: ASan, LSan and
+ * UBSan all have something to watch, and the program is clean. */
+int main(int argc, char **argv)
+{
+    (void)argv;
+    int *p = malloc(sizeof *p);
+    if (p == NULL) {
+        return 3;
+    }
+    *p = argc * 7;
+    const int v = *p;
+    free(p);
+    printf("sanitizer probe ok %d\\n", v);
+    return 0;
+}
+"""
+"""The program the sanitizer probe compiles, links and runs."""
+
+PROBE_TIMEOUT_S = 60.0
+
+
+@dataclass(frozen=True)
+class SanitizerProbe:
+    """What the sanitizer probe found: ``stage`` is None when every step worked.
+
+    ``stage`` names the step that failed: ``"compile"`` (``cc -c`` of the
+    probe), ``"link"`` (the sanitizer runtimes: libasan/libubsan for gcc,
+    libclang-rt for clang), ``"run"`` (the program did not exit 0 or did not
+    print its line: shadow memory could not be mapped, LeakSanitizer could
+    not stop the world, ...). ``detail`` holds the command, its exit status
+    and its output.
+    """
+
+    cc: str
+    stage: str | None
+    detail: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.stage is None
+
+    def message(self) -> str:
+        """One line (then the detail) saying what failed."""
+        if self.ok:
+            return f"{self.cc} builds and runs ASan/UBSan programs"
+        return f"{self.cc} cannot {self.stage} an ASan/UBSan program here:\n{self.detail}"
+
+
+def _text(out: str | bytes | None) -> str:
+    return out.decode(errors="replace") if isinstance(out, bytes) else (out or "")
+
+
+def _probe_step(cmd: list[str], stage: str, cc: str,
+                timeout: float) -> SanitizerProbe | subprocess.CompletedProcess[str]:
+    """Run one step of the probe: its result, or the SanitizerProbe that says how it failed."""
     try:
-        exe = compile_c([src], workdir / f"sanitizer_probe_{cc}", cc=cc,
-                        include_dirs=(), extra_flags=SANITIZE_FLAGS)
-        return run(exe, timeout=30.0).returncode == 0
-    except (CompileError, subprocess.TimeoutExpired):
-        return False
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
+    except FileNotFoundError:
+        return SanitizerProbe(cc, stage, f"$ {' '.join(cmd)}\n{cmd[0]}: not found")
+    except subprocess.TimeoutExpired as exc:
+        return SanitizerProbe(cc, stage, f"$ {' '.join(cmd)}\ntimed out after {timeout:g} s\n"
+                                         f"{_text(exc.stdout)}{_text(exc.stderr)}")
+    if proc.returncode != 0:
+        return SanitizerProbe(cc, stage, f"$ {' '.join(cmd)}\nexit {proc.returncode}\n{proc.stdout}{proc.stderr}")
+    return proc
+
+
+def probe_sanitizers(cc: str, workdir: Path, timeout: float = PROBE_TIMEOUT_S) -> SanitizerProbe:
+    """Compile, link and run a small ASan+UBSan program with `cc`; say which step failed.
+
+    The three steps are separate commands so a failure names its step and
+    carries that command's own output. The files get names of their own
+    (``sanitizer_probe_CC.*`` in a fresh subfolder of `workdir`), so two
+    probes never write the same file.
+
+    Parameters
+    ----------
+    cc : str
+        The compiler.
+    workdir : Path
+        A temporary folder (a pytest ``tmp_path``).
+    timeout : float
+        Seconds each step may take.
+
+    Returns
+    -------
+    SanitizerProbe
+        ``ok`` when the program printed its line and exited 0 under
+        ASan, LSan and UBSan (``-fno-sanitize-recover=all``).
+    """
+    import tempfile
+
+    if shutil.which(cc) is None:
+        return SanitizerProbe(cc, "compile", f"{cc}: not on PATH")
+    folder = Path(tempfile.mkdtemp(prefix=f"sanitizer_probe_{Path(cc).name}_", dir=workdir))
+    _check_output_path(folder / "x")
+    src, obj, exe = folder / "probe.c", folder / "probe.o", folder / "probe"
+    src.write_text(PROBE_SOURCE)
+    flags = [*STRICT_FLAGS, *SANITIZE_FLAGS, "-O1"]
+    step = _probe_step([cc, *flags, "-c", str(src), "-o", str(obj)], "compile", cc, timeout)
+    if isinstance(step, SanitizerProbe):
+        return step
+    step = _probe_step([cc, *SANITIZE_FLAGS, str(obj), "-o", str(exe)], "link", cc, timeout)
+    if isinstance(step, SanitizerProbe):
+        return step
+    # The environment's own ASAN_OPTIONS etc. are kept: the tests run under them too.
+    step = _probe_step([str(exe)], "run", cc, timeout)
+    if isinstance(step, SanitizerProbe):
+        return SanitizerProbe(cc, "run", f"{step.detail}\n{_run_environment()}")
+    if "sanitizer probe ok 7" not in step.stdout or step.stderr.strip():
+        return SanitizerProbe(cc, "run", f"$ {exe}\nexit 0 but stdout {step.stdout!r}, stderr {step.stderr!r}\n"
+                                         f"{_run_environment()}")
+    return SanitizerProbe(cc, None)
+
+
+def _run_environment() -> str:
+    """What decides whether a sanitized program can start: ASLR entropy, address-space limit, a tracer.
+
+    ASan maps its shadow at fixed addresses: with ``vm.mmap_rnd_bits`` = 32
+    (some newer kernels) the sanitizers of gcc 12 / clang 14 can crash at
+    start ("AddressSanitizer:DEADLYSIGNAL") or hang; a ``ulimit -v`` smaller
+    than the 20 TB shadow reservation makes the mapping fail; LeakSanitizer
+    stops at exit under ptrace (strace, gdb).
+    """
+    import resource
+
+    def read(path: str) -> str:
+        try:
+            return Path(path).read_text().strip()
+        except OSError:
+            return "?"
+
+    soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    tracer = next((ln.split()[1] for ln in read("/proc/self/status").splitlines() if ln.startswith("TracerPid:")),
+                  "?")
+    return (f"environment: vm.mmap_rnd_bits={read('/proc/sys/vm/mmap_rnd_bits')}, "
+            f"kernel.randomize_va_space={read('/proc/sys/kernel/randomize_va_space')}, "
+            f"RLIMIT_AS={'unlimited' if soft == resource.RLIM_INFINITY else soft}, TracerPid={tracer}, "
+            f"ASAN_OPTIONS={os.environ.get('ASAN_OPTIONS', '')!r}")
+
+
+_PROBED: dict[str, SanitizerProbe] = {}
+
+
+def cached_probe(cc: str, workdir: Path) -> SanitizerProbe:
+    """:func:`probe_sanitizers` once per compiler per test session (the answer is the machine's, not the test's)."""
+    if cc not in _PROBED:
+        _PROBED[cc] = probe_sanitizers(cc, workdir)
+    return _PROBED[cc]
+
+
+def in_ci() -> bool:
+    """Whether the tests run in CI (``CI`` set and not empty/0/false, as .ci/run sets it)."""
+    return os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no")
+
+
+def require_sanitizers(cc: str, workdir: Path) -> None:
+    """Skip the calling test when `cc` cannot build and run ASan/UBSan programs; fail instead in CI.
+
+    The skip (or failure) message is the probe's: the step that failed and
+    its command and output. In CI (:func:`in_ci`) the compilers are
+    installed with their sanitizer runtimes, so a failing probe is a broken
+    environment or a real problem, never a reason to run less.
+    """
+    import pytest
+
+    probe = cached_probe(cc, workdir)
+    if probe.ok:
+        return
+    if in_ci():
+        pytest.fail(f"CI is set, so the sanitizer probe must pass: {probe.message()}", pytrace=False)
+    pytest.skip(probe.message())
+
+
+def sanitizers_work(cc: str, workdir: Path) -> bool:
+    """Whether `cc` can build and run an ASan+UBSan program here (:func:`probe_sanitizers`)."""
+    return probe_sanitizers(cc, workdir).ok
 
 
 SUMMARY_LINE = r"^(\d+) passed, (\d+) failed$"

@@ -57,10 +57,11 @@ def build_host(doc: dict[str, Any], root: Path, variant: str = "plain", cc: str 
     Raises
     ------
     BuildSkipped
-        `cc` or make is missing, or (sanitized) `cc` cannot build and run an
-        ASan/UBSan program here.
+        `cc` or make is missing, or (sanitized, outside CI) `cc` cannot build
+        and run an ASan/UBSan program here; the message is the probe's
+        (:func:`ctools.probe_sanitizers`: the step that failed, its output).
     AssertionError
-        The build failed or warned.
+        The build failed or warned, or (sanitized, in CI) the probe failed.
     """
     from designer.codegen import generate
     from designer.errors import UserError
@@ -79,8 +80,11 @@ def build_host(doc: dict[str, Any], root: Path, variant: str = "plain", cc: str 
         return art.host_program, art.generated
     if variant != "sanitized":
         raise ValueError(f"variant must be 'plain' or 'sanitized', not {variant!r}")
-    if not ctools.sanitizers_work(cc, root):
-        raise BuildSkipped(f"{cc} cannot build and run ASan/UBSan programs here")
+    probe = ctools.cached_probe(cc, root)
+    if not probe.ok:
+        if ctools.in_ci():  # CI installs the runtimes: a failing probe is a failure, not a skip
+            raise AssertionError(f"CI is set, so the sanitizer probe must pass: {probe.message()}")
+        raise BuildSkipped(probe.message())
     gen = root / "generated"
     generate(doc, gen)
     out = root / f"fw-{cc}"
@@ -127,6 +131,10 @@ def limits(db, message: str) -> dict[str, int]:
 def random_inputs(rng: random.Random, db) -> tuple[list[int], list[int]]:
     """IMU and wheel speeds, mostly small (1/32 of their range), sometimes anywhere in it."""
     imu, wheels = limits(db, "IMU"), limits(db, "WHEELS")
+    # The angles' wire range is their whole word, beyond the design range (a FAULT); the design range is
+    # always more than half the word (designer.qformat.format_for_range), so half the word stays inside it.
+    imu["PHI"] //= 2
+    imu["PSI"] //= 2
 
     def draw(limit):
         return rng.randint(-limit, limit) if rng.random() < 0.1 else rng.randint(-limit // 32, limit // 32)
@@ -160,11 +168,14 @@ class LockstepSteps:
         assert name == "STATUS", name
         return status
 
-    def step(self, k: int, x: list[int] | None, omega: list[int]) -> list[tuple[str, dict[str, int]]]:
-        """One lockstep step: IMU (unless x is None), WHEELS with STEP = k; its answer."""
+    def step(self, k: int, x: list[int] | None, omega: list[int] | None) -> list[tuple[str, dict[str, int]]]:
+        """One lockstep step: IMU (unless x is None), WHEELS (unless omega is None) with STEP = k,
+        then SYNC with STEP = k (the clock that runs the period); its answer."""
         if x is not None:
             self.send("IMU", PHI=x[0], PHIDOT=x[1], PSI=x[2], PSIDOT=x[3])  # type: ignore[attr-defined]
-        self.send("WHEELS", OMEGA1=omega[0], OMEGA2=omega[1], OMEGA3=omega[2], STEP=k)  # type: ignore[attr-defined]
+        if omega is not None:
+            self.send("WHEELS", OMEGA1=omega[0], OMEGA2=omega[1], OMEGA3=omega[2], STEP=k)  # type: ignore[attr-defined]
+        self.send("SYNC", STEP=k)  # type: ignore[attr-defined]
         return self.until_torque()
 
 

@@ -208,8 +208,7 @@ def test_each_designs_specialised_step_matches_its_own_bit_true_model(variant_li
 def test_both_steps_agree_on_every_extreme_under_ubsan(name, tmp_path):
     """tests/c/step_extremes.c: both steps in C, every extreme input from the ends of the state, no UB."""
     cc = (ctools.available_compilers() or pytest.skip("no C compiler"))[0]
-    if not ctools.sanitizers_work(cc, tmp_path):
-        pytest.skip(f"{cc} cannot build and run ASan/UBSan programs here")
+    ctools.require_sanitizers(cc, tmp_path)
     d = variants.design(name)
     gen = build_firmware(d.doc, tmp_path, cc, targets=()).generated
     fw = ctools.REPO / "firmware" / "core"

@@ -26,8 +26,7 @@ def test_core_unit_tests_pass(cc, tmp_path):
 
 def test_core_unit_tests_pass_under_asan_and_ubsan(cc, tmp_path):
     """extreme_coefficients_and_inputs_do_not_overflow is only a proof with UBSan watching."""
-    if not ctools.sanitizers_work(cc, tmp_path):
-        pytest.skip(f"{cc} cannot build and run ASan/UBSan programs here")
+    ctools.require_sanitizers(cc, tmp_path)
     exe = ctools.compile_c(SOURCES, tmp_path / "test_core_san", cc=cc, include_dirs=(CORE, ctools.TESTS_C),
                            extra_flags=(*ctools.SANITIZE_FLAGS, "-O1"))
     ctools.assert_all_passed(ctools.run(exe, timeout=120.0), PROGRAM)

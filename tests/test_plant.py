@@ -13,7 +13,7 @@ from hil.runners import float_model
 from hil.results import metrics
 from hil.robot import scenario
 from hil.robot.plant import Plant, params_from_design
-from hil.results.recorder import COLUMNS
+from hil.results.recorder import NUMERIC_COLUMNS
 
 TILTED = [0.0, 0.3, 0.3, 1.0, -0.2, -2.0]
 UNEQUAL = [0.02, -0.01, 0.03]
@@ -130,7 +130,7 @@ def test_bad_step_arguments_raise(params, tau, dt):
 def float_run(sc: scenario.Scenario, design) -> metrics.Trajectory:
     """The plant in closed loop with designer/controller.py, true states as measurements."""
     r = float_model.run(sc, design)
-    return metrics.Trajectory.from_arrays(*(r[c] for c in COLUMNS[:-1]))
+    return metrics.Trajectory.from_arrays(*(r[c] for c in NUMERIC_COLUMNS))
 
 
 @pytest.fixture(scope="module")

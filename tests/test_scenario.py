@@ -10,7 +10,7 @@ import pytest
 from designer.errors import UserError
 from designer.model import RobotParams
 from hil.robot import scenario
-from hil.results.metrics import METRICS
+from hil.results.metrics import CHECK_METRICS
 from hil.robot.scenario import ScenarioError
 
 TABLE_4 = {"paper-1": (0.1, -10.0, 10.0), "paper-2": (0.3, 20.0, 20.0), "paper-3": (0.5, -23.0, -25.0)}
@@ -186,4 +186,4 @@ def test_bad_scenario_is_one_line_naming_the_key(tmp_path, what, text, words):
 
 def test_every_check_metric_exists():
     for name in scenario.builtin_names():
-        assert all(c.metric in METRICS for c in scenario.load(name).checks)
+        assert all(c.metric in CHECK_METRICS for c in scenario.load(name).checks)

@@ -59,8 +59,7 @@ def test_c_unit_tests_pass(cc, tmp_path):
 
 
 def test_c_unit_tests_pass_under_asan_and_ubsan(cc, tmp_path):
-    if not ctools.sanitizers_work(cc, tmp_path):
-        pytest.skip(f"{cc} cannot build and run ASan/UBSan programs here")
+    ctools.require_sanitizers(cc, tmp_path)
     exe = ctools.compile_c([*FRAMER_SOURCES, TEST_PROGRAM], tmp_path / f"test_serial_frame_asan_{cc}",
                            cc=cc, extra_flags=(*ctools.SANITIZE_FLAGS, "-O1"))
     _assert_all_passed(ctools.run(exe, timeout=120.0))

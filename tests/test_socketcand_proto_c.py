@@ -46,8 +46,7 @@ def test_c_unit_tests_pass(cc, tmp_path):
 
 
 def test_c_unit_tests_pass_under_asan_and_ubsan(cc, tmp_path):
-    if not ctools.sanitizers_work(cc, tmp_path):
-        pytest.skip(f"{cc} cannot build and run ASan/UBSan programs here")
+    ctools.require_sanitizers(cc, tmp_path)
     exe = ctools.compile_c([PROTO, PROGRAM], tmp_path / f"test_socketcand_proto_asan_{cc}", cc=cc,
                            include_dirs=INCLUDES, extra_flags=(*ctools.SANITIZE_FLAGS, "-O1"))
     ctools.assert_all_passed(ctools.run(exe, timeout=120.0), PROGRAM)

@@ -47,11 +47,17 @@ class FirmwareProcess:
         self.program = Path(program)
         if not self.program.is_file():
             raise FirmwareError(f"{self.program}: no firmware program; run `pipebot build` first")
+        # its own session: a Ctrl-C at the terminal reaches the harness only, which stops this program
+        # after the run is written (hil/runners/interrupt.py), instead of both racing to end the run
         self.proc = subprocess.Popen([str(self.program), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     stdin=subprocess.DEVNULL)
+                                     stdin=subprocess.DEVNULL, start_new_session=True)
         self.announced: str | None = None
         if announce is not None:
-            self.announced = self._read_announcement(announce)
+            try:
+                self.announced = self._read_announcement(announce)
+            except BaseException:  # a stop signal while waiting: the caller never gets the object to stop
+                self.stop()
+                raise
 
     def _read_announcement(self, word: str) -> str:
         """The rest of the first stdout line starting with ``word``, within START_TIMEOUT_S."""

@@ -67,7 +67,7 @@ reads them).
 
 QEMU runs on one CPU (:func:`claim_cpu`) when it can have one to itself.
 Its cost is not the guest's ~240 instructions a step but the hand-over of
-each UART byte (one a time, 52 a step) between its I/O thread and its CPU
+each UART byte (one a time, 60 a step) between its I/O thread and its CPU
 thread: ~107 context switches a step, most of them wake-ups across cores.
 On one core they are cheaper: for 2,000 lockstep steps of paper-1 QEMU's
 CPU time fell from 3.4 to 2.7 s and the loop from 3.2 to 3.0 s (2 cores,
@@ -343,7 +343,7 @@ def summarize(instructions: Iterable[int]) -> dict[str, float]:
 def _no_delay(port) -> None:
     """TCP_NODELAY on a pyserial ``socket://`` port (pyserial does not set it).
 
-    The harness writes each step as two small frames (IMU, WHEELS); with
+    The harness writes each step as three small frames (IMU, WHEELS, SYNC); with
     Nagle's algorithm the second waits for the ACK of the first, which the
     peer delays by up to 40 ms: a lockstep step then takes ~48 ms instead of
     under 1 ms.

@@ -6,6 +6,7 @@ import select
 import socket
 import time
 from pathlib import Path
+from typing import Callable
 
 from hil.links.framing import FrameParser, encode_frame
 from hil.links.link import LinkError, Msg
@@ -126,7 +127,11 @@ class SerialLink:
         self._parser = FrameParser()
         self._rx: collections.deque[Msg] = collections.deque()
         self._seq = 0
+        self._rx_seq: int | None = None  # the firmware's last sequence number: a repeat is dropped
+        self.duplicates = 0  # frames from the firmware dropped as repeats
         self._out = bytearray()  # frames wait here until the next recv: one write per step
+        # hil/faults (serial_ber): bytes of each encoded frame -> the bytes actually written (bits flipped)
+        self.tx_frame_hook: Callable[[bytes], bytes] | None = None
         self._t0 = time.monotonic()
         self._log = open(frame_log, "w", buffering=1 << 16) if frame_log else None
 
@@ -136,6 +141,8 @@ class SerialLink:
 
     def send(self, can_id: int, data: bytes) -> None:
         frame = encode_frame(can_id & 0xFF, self._seq, data)
+        if self.tx_frame_hook is not None:
+            frame = self.tx_frame_hook(frame)
         self._seq = (self._seq + 1) & 0xFF
         self._note("tx", frame)
         self._out += frame
@@ -163,6 +170,10 @@ class SerialLink:
             if not chunk:
                 return None
             for frame in self._parser.feed(chunk):
+                if frame.seq == self._rx_seq:  # the same frame twice (a link that repeats): delivered once
+                    self.duplicates += 1
+                    continue
+                self._rx_seq = frame.seq
                 can_id = self._ids.get(frame.msg_id)
                 if can_id is not None:
                     self._note("rx", encode_frame(frame.msg_id, frame.seq, frame.data))

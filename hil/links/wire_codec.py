@@ -18,6 +18,18 @@ import cantools
 
 from designer.errors import UserError
 
+class EncodeError(UserError, ValueError):
+    """A value the harness was to send cannot be put on the wire (NaN, inf, not a number)."""
+
+
+def _integral(v: object) -> bool:
+    try:
+        int(v)  # type: ignore[call-overload]
+    except (ValueError, OverflowError, TypeError):
+        return False
+    return True
+
+
 _FORMATS = {(8, False): "B", (16, False): "H", (16, True): "h", (32, False): "I", (32, True): "i"}
 
 
@@ -34,8 +46,20 @@ class MessageCodec:
     packer: struct.Struct
 
     def encode(self, raw: dict[str, int]) -> bytes:
-        """Bytes of the message; each raw value saturates to its signal's range."""
-        vals = [min(hi, max(lo, int(raw.get(n, 0)))) for n, lo, hi in zip(self.signals, self.raw_min, self.raw_max)]
+        """Bytes of the message; each raw value saturates to its signal's range.
+
+        Raises
+        ------
+        EncodeError
+            A value that is not a number, or is NaN or infinite (``int()`` of it fails): one line naming the
+            signal, instead of ``ValueError: cannot convert float NaN to integer`` from deep in a run.
+        """
+        try:  # the check costs nothing on the hot path until a value is bad
+            vals = [min(hi, max(lo, int(raw.get(n, 0)))) for n, lo, hi in zip(self.signals, self.raw_min, self.raw_max)]
+        except (ValueError, OverflowError, TypeError):
+            bad = next(n for n in self.signals if not _integral(raw.get(n, 0)))
+            raise EncodeError(f"{self.name}.{bad}: cannot encode {raw.get(bad)!r}: the value is not a finite "
+                              "number") from None
         return self.packer.pack(*vals)
 
     def decode(self, data: bytes) -> dict[str, int]:

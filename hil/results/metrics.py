@@ -60,6 +60,8 @@ from typing import Any, Callable, Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
+from hil.faults.checks import FAULT_METRICS
+
 _WHEEL = ("initial_Nm", "peak_Nm", "final_mean_Nm", "converge_s", "ripple_pp_Nm", "ripple_dev_Nm")
 
 METRICS: dict[str, str] = {
@@ -86,6 +88,9 @@ METRICS: dict[str, str] = {
     "tau_ripple_dev_Nm": "largest deviation from the mean after convergence",
 }
 """Every metric :func:`compute` returns, with what it is."""
+
+CHECK_METRICS: dict[str, str] = {**METRICS, **FAULT_METRICS}
+"""Every metric a check can name: :data:`METRICS` and the fault metrics of a fault run (hil/faults/checks.py)."""
 
 COMPARISONS: dict[str, Callable[[float, Any], bool]] = {
     "<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge,

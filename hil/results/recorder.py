@@ -1,10 +1,15 @@
-"""Everything a run writes into its folder.
+"""Everything a run writes into its folder, streamed to disk as the run goes.
 
-Rows and messages are kept as they come; :meth:`Recorder.close` (always
-called, also when a run fails) writes them out, so a run that stopped early
-keeps what it had:
+A run that is killed, interrupted or cut short by its firmware keeps what it
+did: each row and each wire message is written when it comes (through the
+file's buffer), and the files are flushed to the kernel every
+:data:`FLUSH_EVERY_ROWS` steps, so a SIGKILL of the harness loses at most
+that many steps; :meth:`Recorder.close` (always called, also when a run
+fails) writes the rest. Memory does not grow with the wire traffic: only the
+numeric columns stay, as packed doubles, for :meth:`Recorder.arrays`.
 
-- ``trajectories.csv``: one row per control step, SI units;
+- ``trajectories.csv``: one row per control step, SI units, the firmware's
+  state and its reason (from the last STATUS);
 - ``can.log`` (candump) and ``can.asc`` (Vector ASCII), written with
   python-can's own writers, time-stamped with the simulated time in
   lockstep, so any CAN tool opens them;
@@ -12,6 +17,7 @@ keeps what it had:
 """
 from __future__ import annotations
 
+import array
 import csv
 from pathlib import Path
 from typing import Sequence
@@ -19,12 +25,19 @@ from typing import Sequence
 import can
 import numpy as np
 
+from hil.runners import interrupt
+
 COLUMNS = ("t_s", "v_mps", "phi_rad", "phidot_radps", "psi_rad", "psidot_radps",
-           "tau1_Nm", "tau2_Nm", "tau3_Nm", "v_ref_mps", "firmware_state")
+           "tau1_Nm", "tau2_Nm", "tau3_Nm", "v_ref_mps", "firmware_state", "firmware_reason")
+NUMERIC_COLUMNS = COLUMNS[:10]
+"""The columns :meth:`Recorder.arrays` returns (the others are names: STATES and REASONS of designer/wire.py)."""
+
+FLUSH_EVERY_ROWS = 100
+"""Rows between flushes to the kernel: the most a SIGKILL of the harness can lose (0.1 s at 1 kHz)."""
 
 
 class Recorder:
-    """Collects one run's trajectory and wire traffic.
+    """Streams one run's trajectory and wire traffic into its folder.
 
     Parameters
     ----------
@@ -38,44 +51,77 @@ class Recorder:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.channel = channel
-        self.rows: list[tuple] = []
-        self.messages: list[tuple[float, int, bytes, bool]] = []
+        self._data = array.array("d")  # the numeric columns, row after row (one extend per row)
+        self._pending: list[tuple[float, int, bytes, bool]] = []  # messages since the last row
+        self._since_flush = 0
         self._closed = False
+        self._csv_file = open(self.folder / "trajectories.csv", "w", newline="")
+        self._csv = csv.writer(self._csv_file)
+        self._csv.writerow(COLUMNS)
+        self._writers = [can.io.CanutilsLogWriter(self.folder / "can.log", channel=self.channel),
+                         can.io.ASCWriter(self.folder / "can.asc", channel=1)]
+        self._csv_file.flush()
 
-    def row(self, t: float, state: Sequence[float], tau: Sequence[float], v_ref: float, fw_state: str) -> None:
-        """One control step: the plant state at ``t`` and the torques applied from ``t`` on."""
+    @property
+    def steps(self) -> int:
+        """Rows recorded so far."""
+        return len(self._data) // len(NUMERIC_COLUMNS)
+
+    def row(self, t: float, state: Sequence[float], tau: Sequence[float], v_ref: float, fw_state: str,
+            fw_reason: str = "") -> None:
+        """One control step: the plant state at ``t``, the torques applied from ``t`` on, the firmware's
+        state and reason (``""`` when unknown)."""
         _, v, phi, phidot, psi, psidot = state
-        self.rows.append((t, v, phi, phidot, psi, psidot, tau[0], tau[1], tau[2], v_ref, fw_state))
+        values = (t, v, phi, phidot, psi, psidot, tau[0], tau[1], tau[2], v_ref)
+        line = [f"{x:.9g}" for x in values] + [fw_state, fw_reason]
+        interrupt.hold()  # a stop signal waits for the whole row: the arrays and the file stay equal
+        try:
+            self._data.extend(values)
+            self._csv.writerow(line)
+            self._write_messages()
+            self._since_flush += 1
+            if self._since_flush >= FLUSH_EVERY_ROWS:
+                self.flush()
+        finally:
+            interrupt.release()
 
     def message(self, can_id: int, data: bytes, tx: bool, t: float) -> None:
-        """One wire message; ``tx`` is harness-to-firmware."""
-        self.messages.append((t, can_id, data, tx))
+        """One wire message; ``tx`` is harness-to-firmware (written with the next row, or at close)."""
+        self._pending.append((t, can_id, data, tx))
+
+    def _write_messages(self) -> None:
+        for t, can_id, data, tx in self._pending:
+            msg = can.Message(timestamp=t, arbitration_id=can_id, data=data, is_extended_id=False,
+                              is_rx=not tx, channel=self.channel)
+            for w in self._writers:
+                w.on_message_received(msg)
+        self._pending.clear()
+
+    def flush(self) -> None:
+        """Hand everything recorded so far to the kernel (it survives the harness being killed)."""
+        if self._closed:
+            return
+        self._write_messages()
+        self._csv_file.flush()
+        for w in self._writers:
+            w.file.flush()
+        self._since_flush = 0
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The trajectory as one array per column (numeric columns only)."""
-        if not self.rows:
-            return {c: np.zeros(0) for c in COLUMNS[:-1]}
-        cols = list(zip(*self.rows))
-        return {c: np.asarray(v, dtype=float) for c, v in zip(COLUMNS[:-1], cols[:-1])}
+        table = np.frombuffer(self._data, dtype=float).reshape(-1, len(NUMERIC_COLUMNS))
+        return {c: table[:, i].copy() for i, c in enumerate(NUMERIC_COLUMNS)}
 
     def close(self) -> None:
-        """Write trajectories.csv, can.log and can.asc (once)."""
+        """Write what is left and close the files (once)."""
         if self._closed:
             return
-        self._closed = True
-        with open(self.folder / "trajectories.csv", "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(COLUMNS)
-            for r in self.rows:
-                w.writerow([f"{v:.9g}" if isinstance(v, float) else v for v in r])
-        writers = [can.io.CanutilsLogWriter(self.folder / "can.log", channel=self.channel),
-                   can.io.ASCWriter(self.folder / "can.asc", channel=1)]
         try:
-            for t, can_id, data, tx in self.messages:
-                msg = can.Message(timestamp=t, arbitration_id=can_id, data=data, is_extended_id=False,
-                                  is_rx=not tx, channel=self.channel)
-                for w in writers:
-                    w.on_message_received(msg)
+            self.flush()
         finally:
-            for w in writers:
-                w.stop()
+            self._closed = True
+            try:
+                for w in self._writers:
+                    w.stop()
+            finally:
+                self._csv_file.close()

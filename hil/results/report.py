@@ -16,19 +16,34 @@ def write_metrics(folder: Path, doc: dict[str, Any]) -> Path:
     return path
 
 
-def write_junit(folder: Path, suite: str, results: list[CheckResult], error: str | None, wall_s: float) -> Path:
-    """junit.xml: one test case per check of the scenario; a run error is one more, failed."""
-    failures = sum(not r.passed for r in results) + (1 if error else 0)
-    ts = ET.Element("testsuite", name=suite, tests=str(len(results) + (1 if error else 0)),
-                    failures=str(failures), errors="0", time=f"{wall_s:.3f}")
+def write_junit(folder: Path, suite: str, results: list[CheckResult], error: str | None, wall_s: float,
+                not_valid: str | None = None) -> Path:
+    """junit.xml: one test case per check of the scenario.
+
+    A run that did not complete (``error``: the firmware died, the link broke,
+    a stop signal) is one more case, ``run completes``, with an ``<error>``:
+    the harness could not judge, which is not the firmware failing a check.
+    A realtime run whose host missed its own schedule (``not_valid``) is a
+    case ``host kept the real-time schedule`` with an ``<error>``. In both,
+    the checks are ``<skipped>`` (their values stay in metrics.json): figures
+    of a partial or invalid run say nothing about the claim.
+    """
+    judged = error is None and not_valid is None
+    extra = [(name, why) for name, why in (("run completes", error), ("host kept the real-time schedule", not_valid))
+             if why]
+    failures = sum(not r.passed for r in results) if judged else 0
+    ts = ET.Element("testsuite", name=suite, tests=str(len(results) + len(extra)), failures=str(failures),
+                    errors=str(len(extra)), skipped=str(0 if judged else len(results)), time=f"{wall_s:.3f}")
     for r in results:
         case = ET.SubElement(ts, "testcase", classname=suite, name=r.name)
         ET.SubElement(case, "system-out").text = f"{r.claim}\nmeasured {r.metric} = {r.measured}"
-        if not r.passed:
+        if not judged:
+            ET.SubElement(case, "skipped", message=f"not judged: {error or not_valid}")
+        elif not r.passed:
             ET.SubElement(case, "failure", message=f"{r.metric} = {r.measured}, needs {r.compare} {r.threshold}")
-    if error:
-        case = ET.SubElement(ts, "testcase", classname=suite, name="run completes")
-        ET.SubElement(case, "failure", message=error)
+    for name, why in extra:
+        case = ET.SubElement(ts, "testcase", classname=suite, name=name)
+        ET.SubElement(case, "error", message=why)
     path = folder / "junit.xml"
     ET.ElementTree(ts).write(path, encoding="utf-8", xml_declaration=True)
     return path

@@ -3,10 +3,10 @@
 A scenario is a TOML file (the built-in ones are ``hil/robot/scenarios/*.toml``;
 ``pipebot`` finds them by name)::
 
-    name = "paper-3"                  # required
+    name = "paper-3"                  # required: 1 to 64 printable characters
     description = "..."               # optional
-    duration_s = 2.0                  # required, > 0
-    flow_velocity_mps = 0.0           # optional: overrides the design's V_f
+    duration_s = 2.0                  # required, > 0 and at most 600 s; 2 to 10^6 control periods
+    flow_velocity_mps = 0.0           # optional: overrides the design's V_f; within +-10 m/s
 
     [setpoint]                        # required
     profile = [[0.0, 0.5]]            # [t_s, v_mps] steps, held; first t_s = 0,
@@ -40,6 +40,14 @@ A scenario is a TOML file (the built-in ones are ``hil/robot/scenarios/*.toml``;
     threshold = 0.5
     claim = "Section 5: ... in less than 0.5 seconds"
 
+    [actuators]                       # optional: hil.faults.spec
+    hold_periods = 2                  # a missed answer: last command kept N periods, then zero
+    [[faults]]                        # any number: hil.faults.spec (kinds, keys, bounds)
+    kind = "silent"
+    sensor = "imu"
+    start_s = 0.5
+    end_s = 0.6
+
 The metrics are defined precisely in :mod:`hil.results.metrics`. The built-in
 ``paper-1`` to ``paper-3`` are Table 4's iterations with Section 5's claims
 as checks: the velocity within 2 % of V_d for good in under 0.5 s
@@ -49,12 +57,16 @@ within 10 % of 12 N*m, every torque within +-30 N*mm of its final mean from
 0.02 s on, that final mean within 30 N*mm of zero, and the fluctuation after
 convergence within +-30 N*mm of its mean.
 
-A bad file raises :class:`ScenarioError`: one line, naming the key.
+A bad file raises :class:`ScenarioError`: one line, naming the key. Every value that sizes memory or time
+is bounded (the ``MAX_*`` constants below and in :mod:`hil.robot.sensors`; tests/hostile/scenarios holds a
+file beyond each bound), and the file itself is at most 16 MiB of UTF-8. The name is shown as written; the run
+folder made from it goes through :func:`hil.results.run_folder.safe_slug`.
 """
 from __future__ import annotations
 
 import bisect
 import difflib
+import functools
 import importlib.resources
 import math
 from dataclasses import dataclass, field, fields, replace
@@ -63,14 +75,31 @@ from typing import Any
 
 import numpy as np
 
-from designer.errors import UserError
-from designer.tomlfile import parse_validated
+from designer.config import MAX_FLOW_MPS
+from designer.errors import UserError, shown
+from designer.tomlfile import parse_validated, read_text
 from designer.model import RobotParams
-from hil.results.metrics import COMPARISONS, METRICS, Check, MetricOptions
-from hil.robot.sensors import EncoderSettings, ImuSettings, SensorSettings
+from hil.results.metrics import CHECK_METRICS, COMPARISONS, Check, MetricOptions
+from hil.faults.spec import FaultPlan, FaultSpecError, parse as parse_faults
+from hil.robot.sensors import (MAX_COUNTS_PER_REV, MAX_LATENCY_PERIODS, MAX_SENSOR_ERROR, EncoderSettings,
+                               ImuSettings, SensorSettings)
 
 PACKAGE = "hil.robot"
 FOLDER = "scenarios"  # hil/robot/scenarios/*.toml, package data
+
+# Bounds on everything that sizes memory or time, or that the plant cannot take (tests/hostile/scenarios holds a
+# file beyond each). A run costs about 0.3 ms and 260 bytes of memory per step on sil (measured with pipebot hil: 20,000
+# steps in 6.3 s and +4.6 MB over 2,000 steps), so 10^6 steps is about 5 minutes and 260 MB: the most one run may take.
+MAX_STEPS = 1_000_000
+MIN_STEPS = 2        # the metrics need two samples: fewer would evaluate no check and pass vacuously
+MAX_DURATION_S = 600.0  # 10 minutes of simulated time, 300 times the paper's runs
+MAX_FILE_BYTES = 16 * 2**20  # a 100,000-step set-point profile is about 2 MB
+MAX_NAME_CHARS = 64  # the name is shown in every line and figure; its run folder is made safe apart (run_folder.py)
+MAX_TEXT_CHARS = 2000  # description, check names and claims
+MAX_CHECKS = 256
+MAX_SEED = 2**64 - 1
+INITIAL_BOUNDS = {"phi_deg": 180.0, "psi_deg": 180.0, "phidot_radps": 100.0, "psidot_radps": 100.0, "v_mps": 10.0}
+"""|initial value| at most: a half turn, 5 times the rate design range, the flow bound; the plant stays finite there."""
 
 
 class ScenarioError(UserError, ValueError):
@@ -102,12 +131,17 @@ class Scenario:
     metric_options: MetricOptions = field(default_factory=MetricOptions)
     checks: tuple[Check, ...] = ()
     source: str = ""
+    faults: FaultPlan = field(default_factory=FaultPlan)  # hil/faults/spec.py: [[faults]] and [actuators]
 
     def setpoint(self, t_s: float) -> float:
-        """``V_d(t)``: the last profile step at or before ``t_s`` (held), m/s."""
-        times = [t for t, _ in self.profile]
-        k = bisect.bisect_right(times, t_s + 1e-9) - 1
+        """``V_d(t)``: the last profile step at or before ``t_s`` (held), m/s; O(log n) per call."""
+        k = bisect.bisect_right(self._profile_times, t_s + 1e-9) - 1
         return self.profile[max(k, 0)][1]
+
+    @functools.cached_property
+    def _profile_times(self) -> list[float]:
+        # built once: rebuilt per call, a 100,000-step profile made every step O(n)
+        return [t for t, _ in self.profile]
 
     def initial_state(self) -> np.ndarray:
         """The plant's initial ``[x, v, phi, phidot, psi, psidot]`` (SI, x = 0)."""
@@ -122,8 +156,23 @@ class Scenario:
         return replace(base, flow_velocity_mps=self.flow_velocity_mps)
 
     def periods(self, period_s: float) -> int:
-        """Number of control periods in ``duration_s``."""
-        return int(round(self.duration_s / period_s))
+        """Number of control periods in ``duration_s``.
+
+        Raises
+        ------
+        ScenarioError
+            Fewer than :data:`MIN_STEPS` (no check could be evaluated: a pass would be vacuous) or more than
+            :data:`MAX_STEPS`.
+        """
+        n = int(round(self.duration_s / period_s))
+        rate = f"{1.0 / period_s:g} Hz"
+        if n < MIN_STEPS:
+            raise ScenarioError(f"duration_s = {self.duration_s:g} s is {n} control periods at {rate}: nothing "
+                                f"could be checked; make it at least {MIN_STEPS * period_s:g} s")
+        if n > MAX_STEPS:
+            raise ScenarioError(f"duration_s = {self.duration_s:g} s is {n} control periods at {rate}, more than "
+                                f"the {MAX_STEPS} one run may take; make it at most {MAX_STEPS * period_s:g} s")
+        return n
 
 
 # --- loading ---------------------------------------------------------------
@@ -143,14 +192,15 @@ def load(name_or_path: str | Path) -> Scenario:
         resource = importlib.resources.files(PACKAGE).joinpath(FOLDER, f"{text}.toml")
         return parse(resource.read_text(), f"scenario {text}")
     path = Path(text)
-    if path.is_file():
-        try:
-            return parse(path.read_text(), str(path))
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ScenarioError(f"{path}: cannot read the scenario file ({exc.__class__.__name__})") from None
+    try:
+        there = path.exists() or path.is_symlink()
+    except (OSError, ValueError):  # a name too long for the file system: read_text says so in one line
+        there = True
+    if there:
+        return parse(read_text(path, "scenario file", ScenarioError, MAX_FILE_BYTES), str(path))
     if path.suffix == ".toml" or len(path.parts) > 1:
         raise ScenarioError(f"{path}: no such scenario file")
-    raise ScenarioError(f"scenario {text!r} does not exist{_suggest(text, builtin_names())}; "
+    raise ScenarioError(f"scenario {shown(text)} does not exist{_suggest(text, builtin_names())}; "
                         f"choose one of: {', '.join(builtin_names())}, or give a .toml file")
 
 
@@ -162,12 +212,15 @@ def parse(text: str, source: str) -> Scenario:
 def validate(raw: dict[str, Any], source: str = "") -> Scenario:
     """Check a parsed scenario; raise :class:`ScenarioError` naming the first bad key."""
     _known("", raw, ("name", "description", "duration_s", "flow_velocity_mps", "setpoint",
-                     "initial", "sensors", "metrics", "checks"))
-    name = _str("name", _required("name", raw))
+                     "initial", "sensors", "metrics", "checks", "faults", "actuators"))
+    name = _name(_required("name", raw))
     duration = _number("duration_s", _required("duration_s", raw))
-    if duration <= 0:
-        raise ScenarioError(f"duration_s: must be > 0, got {duration!r}")
+    if not 0 < duration <= MAX_DURATION_S:
+        raise ScenarioError(f"duration_s: must be > 0 and at most {MAX_DURATION_S:g} s (10 minutes), got {duration!r}")
     flow = raw.get("flow_velocity_mps")
+    if flow is not None and abs(_number("flow_velocity_mps", flow)) > MAX_FLOW_MPS:
+        raise ScenarioError(f"flow_velocity_mps: must be within +-{MAX_FLOW_MPS:g} m/s (water mains run at "
+                            f"1-3 m/s), got {flow!r}")
     setpoint = _table("setpoint", _required("setpoint", raw))
     _known("setpoint", setpoint, ("profile",))
     initial = _table("initial", raw.get("initial", {}))
@@ -176,27 +229,37 @@ def validate(raw: dict[str, Any], source: str = "") -> Scenario:
         name=name,
         duration_s=duration,
         profile=_profile(_required("setpoint.profile", setpoint, "profile"), duration),
-        description=_str("description", raw.get("description", "")),
+        description=_text("description", raw.get("description", "")),
         flow_velocity_mps=None if flow is None else _number("flow_velocity_mps", flow),
-        initial=InitialState(**{k: _number(f"initial.{k}", v) for k, v in initial.items()}),
+        initial=InitialState(**{k: _bounded(f"initial.{k}", v, INITIAL_BOUNDS[k]) for k, v in initial.items()}),
         sensors=_sensors(_table("sensors", raw.get("sensors", {}))),
         metric_options=_metric_options(_table("metrics", raw.get("metrics", {}))),
         checks=_checks(raw.get("checks", [])),
+        faults=_faults(raw, duration),
         source=source,
     )
 
 
 # --- sections ----------------------------------------------------------------
 
+def _faults(raw: dict[str, Any], duration: float) -> FaultPlan:
+    try:
+        return parse_faults(raw.get("faults", []), raw.get("actuators", {}), duration)
+    except FaultSpecError as exc:
+        raise ScenarioError(str(exc)) from None
+
+
 def _profile(value: Any, duration: float) -> tuple[tuple[float, float], ...]:
     where = "setpoint.profile"
     if not isinstance(value, list) or not value:
         raise ScenarioError(f"{where}: must be a non-empty list of [t_s, v_mps] steps")
+    if len(value) > MAX_STEPS:
+        raise ScenarioError(f"{where}: {len(value)} steps, more than the {MAX_STEPS} control periods a run may take")
     steps = []
     for k, step in enumerate(value):
         at = f"{where}[{k}]"
         if not isinstance(step, list) or len(step) != 2:
-            raise ScenarioError(f"{at}: must be a pair [t_s, v_mps], got {step!r}")
+            raise ScenarioError(f"{at}: must be a pair [t_s, v_mps], got {shown(step)}")
         t, v = _number(at, step[0]), _number(at, step[1])
         if k == 0 and t != 0.0:
             raise ScenarioError(f"{at}: the first step must be at t_s = 0, got {t!r}")
@@ -214,21 +277,24 @@ def _sensors(raw: dict[str, Any]) -> SensorSettings:
     _known("sensors.imu", imu, ("noise_std", "bias", "latency_periods"))
     enc = _table("sensors.encoders", raw.get("encoders", {}))
     _known("sensors.encoders", enc, ("counts_per_rev", "noise_std_radps", "bias_radps", "latency_periods"))
-    noise = _numbers("sensors.imu.noise_std", imu.get("noise_std", [0.0] * 4), 4)
+    noise = _numbers("sensors.imu.noise_std", imu.get("noise_std", [0.0] * 4), 4, MAX_SENSOR_ERROR)
     if min(noise) < 0:
         raise ScenarioError(f"sensors.imu.noise_std: must be >= 0, got {list(noise)!r}")
-    enc_noise = _number("sensors.encoders.noise_std_radps", enc.get("noise_std_radps", 0.0))
+    enc_noise = _bounded("sensors.encoders.noise_std_radps", enc.get("noise_std_radps", 0.0), MAX_SENSOR_ERROR)
     if enc_noise < 0:
         raise ScenarioError(f"sensors.encoders.noise_std_radps: must be >= 0, got {enc_noise!r}")
+    latency = "whole periods of delay; a second at 1 kHz"
     return SensorSettings(
-        imu=ImuSettings(noise, _numbers("sensors.imu.bias", imu.get("bias", [0.0] * 4), 4),
-                        _int("sensors.imu.latency_periods", imu.get("latency_periods", 0))),
+        imu=ImuSettings(noise, _numbers("sensors.imu.bias", imu.get("bias", [0.0] * 4), 4, MAX_SENSOR_ERROR),
+                        _int("sensors.imu.latency_periods", imu.get("latency_periods", 0), MAX_LATENCY_PERIODS,
+                             latency)),
         encoders=EncoderSettings(
-            _int("sensors.encoders.counts_per_rev", enc.get("counts_per_rev", 0)),
+            _int("sensors.encoders.counts_per_rev", enc.get("counts_per_rev", 0), MAX_COUNTS_PER_REV,
+                 "2**24, beyond any real encoder"),
             enc_noise,
-            _number("sensors.encoders.bias_radps", enc.get("bias_radps", 0.0)),
-            _int("sensors.encoders.latency_periods", enc.get("latency_periods", 0))),
-        seed=_int("sensors.seed", raw.get("seed", 0)),
+            _bounded("sensors.encoders.bias_radps", enc.get("bias_radps", 0.0), MAX_SENSOR_ERROR),
+            _int("sensors.encoders.latency_periods", enc.get("latency_periods", 0), MAX_LATENCY_PERIODS, latency)),
+        seed=_int("sensors.seed", raw.get("seed", 0), MAX_SEED, "2**64 - 1"),
     )
 
 
@@ -246,20 +312,22 @@ def _metric_options(raw: dict[str, Any]) -> MetricOptions:
 def _checks(value: Any) -> tuple[Check, ...]:
     if not isinstance(value, list):
         raise ScenarioError("checks: must be an array of tables [[checks]]")
+    if len(value) > MAX_CHECKS:
+        raise ScenarioError(f"checks: {len(value)} checks, at most {MAX_CHECKS}")
     out: list[Check] = []
     for k, raw in enumerate(value):
         at = f"checks[{k}]"
         c = _table(at, raw)
         _known(at, c, ("name", "metric", "compare", "threshold", "claim"))
-        name = _str(f"{at}.name", _required(f"{at}.name", c, "name"))
+        name = _text(f"{at}.name", _required(f"{at}.name", c, "name"), printable=True)
         if any(prev.name == name for prev in out):
             raise ScenarioError(f"{at}.name: duplicate check name {name!r}")
         metric = _str(f"{at}.metric", _required(f"{at}.metric", c, "metric"))
-        if metric not in METRICS:
-            raise ScenarioError(f"{at}.metric: unknown metric {metric!r}{_suggest(metric, list(METRICS))}")
+        if metric not in CHECK_METRICS:
+            raise ScenarioError(f"{at}.metric: unknown metric {shown(metric)}{_suggest(metric, list(CHECK_METRICS))}")
         compare = _str(f"{at}.compare", _required(f"{at}.compare", c, "compare"))
         if compare not in COMPARISONS:
-            raise ScenarioError(f"{at}.compare: must be one of {', '.join(COMPARISONS)}, got {compare!r}")
+            raise ScenarioError(f"{at}.compare: must be one of {', '.join(COMPARISONS)}, got {shown(compare)}")
         th_raw = _required(f"{at}.threshold", c, "threshold")
         threshold: float | tuple[float, float]
         if compare == "between":
@@ -268,7 +336,7 @@ def _checks(value: Any) -> tuple[Check, ...]:
                 raise ScenarioError(f"{at}.threshold: [low, high] needs low <= high, got {list(threshold)!r}")
         else:
             threshold = _number(f"{at}.threshold", th_raw)
-        out.append(Check(name, metric, compare, threshold, _str(f"{at}.claim", c.get("claim", ""))))
+        out.append(Check(name, metric, compare, threshold, _text(f"{at}.claim", c.get("claim", ""))))
     return tuple(out)
 
 
@@ -283,7 +351,8 @@ def _known(where: str, table: dict[str, Any], allowed: Any) -> None:
     allowed = list(allowed)
     for key in table:
         if key not in allowed:
-            full = f"{where}.{key}" if where else key
+            shown_key = key if key.isprintable() and len(key) <= 60 else shown(key)
+            full = f"{where}.{shown_key}" if where else shown_key
             raise ScenarioError(f"{full}: unknown key{_suggest(key, allowed)}")
 
 
@@ -296,33 +365,65 @@ def _required(where: str, table: dict[str, Any], key: str | None = None) -> Any:
 
 def _table(where: str, value: Any) -> dict[str, Any]:
     if not isinstance(value, dict):
-        raise ScenarioError(f"{where}: must be a table, got {value!r}")
+        raise ScenarioError(f"{where}: must be a table, got {shown(value)}")
     return value
 
 
 def _str(where: str, value: Any) -> str:
     if not isinstance(value, str):
-        raise ScenarioError(f"{where}: must be a string, got {value!r}")
+        raise ScenarioError(f"{where}: must be a string, got {shown(value)}")
     return value
+
+
+def _name(value: Any) -> str:
+    """The scenario's name: 1 to 64 printable characters (no NUL, newline or escape to garble a line)."""
+    name = _str("name", value)
+    if not name or len(name) > MAX_NAME_CHARS:
+        raise ScenarioError(f"name: must be 1 to {MAX_NAME_CHARS} characters, got {len(name)}")
+    if not name.isprintable():
+        raise ScenarioError(f"name: must be printable characters, got {shown(name)}")
+    return name
+
+
+def _text(where: str, value: Any, printable: bool = False) -> str:
+    text = _str(where, value)
+    if len(text) > MAX_TEXT_CHARS:
+        raise ScenarioError(f"{where}: must be at most {MAX_TEXT_CHARS} characters, got {len(text)}")
+    if printable and not (text and text.isprintable()):
+        raise ScenarioError(f"{where}: must be non-empty printable characters, got {shown(text)}")
+    return text
 
 
 def _number(where: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ScenarioError(f"{where}: must be a number, got {value!r}")
-    if not math.isfinite(value):
-        raise ScenarioError(f"{where}: must be finite, got {value!r}")
-    return float(value)
+        raise ScenarioError(f"{where}: must be a number, got {shown(value)}")
+    try:
+        x = float(value)
+    except OverflowError:  # an integer beyond the float range (10**400)
+        x = math.inf
+    if not math.isfinite(x):
+        raise ScenarioError(f"{where}: must be finite, got {shown(value)}")
+    return x
 
 
-def _numbers(where: str, value: Any, n: int) -> tuple[float, ...]:
+def _bounded(where: str, value: Any, limit: float) -> float:
+    x = _number(where, value)
+    if abs(x) > limit:
+        raise ScenarioError(f"{where}: must be within +-{limit:g}, got {x!r}")
+    return x
+
+
+def _numbers(where: str, value: Any, n: int, limit: float = math.inf) -> tuple[float, ...]:
     if not isinstance(value, list) or len(value) != n:
-        raise ScenarioError(f"{where}: must be a list of {n} numbers, got {value!r}")
-    return tuple(_number(where, v) for v in value)
+        raise ScenarioError(f"{where}: must be a list of {n} numbers, got {shown(value)}")
+    return tuple(_bounded(where, v, limit) for v in value)
 
 
-def _int(where: str, value: Any) -> int:
+def _int(where: str, value: Any, limit: int, why: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
-        raise ScenarioError(f"{where}: must be an integer, got {value!r}")
+        raise ScenarioError(f"{where}: must be an integer, got {shown(value)}")
     if value < 0:
-        raise ScenarioError(f"{where}: must be >= 0, got {value!r}")
+        raise ScenarioError(f"{where}: must be >= 0, got {shown(value)}")
+    if value > limit:
+        raise ScenarioError(f"{where}: must be at most {limit} ({why}), got {shown(value)}")
     return value

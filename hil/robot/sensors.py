@@ -39,6 +39,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from designer.errors import UserError
 from designer.qformat import QFormat
 from designer.wire import Signal, by_name
 
@@ -46,6 +47,20 @@ IMU_SIGNALS = ("PHI", "PHIDOT", "PSI", "PSIDOT")
 """IMU message signals, in the order of the raw tuple: ``x_s`` of Section 4."""
 IMU_FORMATS = ("phi", "phidot", "psi", "psidot")
 WHEEL_SIGNALS = ("OMEGA1", "OMEGA2", "OMEGA3")
+
+MAX_LATENCY_PERIODS = 1000
+"""A delay FIFO holds at most this many periods: a second at 1 kHz, far past the firmware's watchdog and past any
+loop the LQR could hold; 10^12 periods (8 TB of FIFO) ended in MemoryError."""
+MAX_COUNTS_PER_REV = 2**24
+"""Counts are float64: 2**24 counts/rev keep every count exact over 600 s at 40 rad/s (2**24 * 24,000 rad / 2 pi
+< 2**53), and no real encoder has 16.7 million counts per revolution."""
+MAX_SENSOR_ERROR = 1e3
+"""|bias| and noise std at most, rad, rad/s: 50 times the widest design range (the wheel's 40 rad/s and the rates'
+20 rad/s); beyond it every reading saturates anyway, and 1e308 overflows to inf and NaN."""
+
+
+class PlantDiverged(UserError, ValueError):
+    """The simulated robot's state is no longer finite, so it has no reading to send."""
 
 
 @dataclass(frozen=True)
@@ -133,8 +148,8 @@ class _Delay:
     """A FIFO of ``n`` periods, filled with the first value it is given."""
 
     def __init__(self, n: int) -> None:
-        if int(n) != n or n < 0:
-            raise ValueError(f"latency_periods must be an integer >= 0, got {n!r}")
+        if int(n) != n or not 0 <= n <= MAX_LATENCY_PERIODS:
+            raise ValueError(f"latency_periods must be an integer from 0 to {MAX_LATENCY_PERIODS}, got {n!r}")
         self.n = int(n)
         self._fifo: deque[tuple[int, ...]] = deque()
 
@@ -189,8 +204,10 @@ class Encoders:
     def __init__(self, doc: dict[str, Any], settings: EncoderSettings, period_s: float,
                  rng: np.random.Generator) -> None:
         self.channels = [Channel.of(doc, "WHEELS", s, "omega") for s in WHEEL_SIGNALS]
-        if int(settings.counts_per_rev) != settings.counts_per_rev or settings.counts_per_rev < 0:
-            raise ValueError(f"encoders.counts_per_rev must be an integer >= 0, got {settings.counts_per_rev!r}")
+        if int(settings.counts_per_rev) != settings.counts_per_rev or \
+                not 0 <= settings.counts_per_rev <= MAX_COUNTS_PER_REV:
+            raise ValueError(f"encoders.counts_per_rev must be an integer from 0 to {MAX_COUNTS_PER_REV}, "
+                             f"got {settings.counts_per_rev!r}")
         if settings.noise_std_radps < 0:
             raise ValueError("encoders.noise_std_radps must be >= 0")
         self.cpr = int(settings.counts_per_rev)
@@ -254,9 +271,33 @@ class Sensors:
         self.encoders = Encoders(doc, settings.encoders, self.period_s, np.random.default_rng(enc_seed))
 
     def sample(self, plant: Any) -> SensorFrame:
-        """Read a :class:`hil.robot.plant.Plant` (``state``, ``wheel_angles_rad``, ``wheel_speeds_radps``)."""
-        return SensorFrame(self.imu.sample(plant.state),
-                           self.encoders.sample(plant.wheel_angles_rad, plant.wheel_speeds_radps))
+        """Read a :class:`hil.robot.plant.Plant` (``state``, ``wheel_angles_rad``, ``wheel_speeds_radps``).
+
+        Raises
+        ------
+        PlantDiverged
+            When a value the sensors read is inf or NaN: one line naming it, the simulated time and the flow.
+        """
+        state, angles, speeds = plant.state, plant.wheel_angles_rad, plant.wheel_speeds_radps
+        # one sum per period on the hot path: it is finite unless some value is inf or NaN (or near 1e308)
+        if not math.isfinite(float(np.sum(state)) + float(np.sum(speeds)) + float(np.sum(angles))):
+            _diverged(plant, state, angles, speeds)
+        return SensorFrame(self.imu.sample(state), self.encoders.sample(angles, speeds))
+
+
+def _diverged(plant: Any, state: np.ndarray, angles: Any, speeds: Any) -> None:
+    """Raise :class:`PlantDiverged` naming the first value that is not finite (none: return)."""
+    named = [(f"wheel speed {s.lower()}", v) for s, v in zip(WHEEL_SIGNALS, speeds)]
+    named += [(f"state {n}", v) for n, v in zip(("x", "v", "phi", "phidot", "psi", "psidot"), state)]
+    named += [(f"wheel angle theta{i + 1}", v) for i, v in enumerate(angles)]
+    bad = [(n, v) for n, v in named if not math.isfinite(float(v))]
+    if not bad:
+        return
+    what, value = bad[0]
+    flow = getattr(getattr(plant, "params", None), "flow_velocity_mps", None)
+    cause = f"the flow velocity {flow:g} m/s makes" if flow else "the simulated robot diverged:"
+    raise PlantDiverged(f"{cause} {what} {float(value)!r} at t = {getattr(plant, 't_s', float('nan')):.4f} s: "
+                        "the plant has no reading to send; check the scenario's flow_velocity_mps and [initial]")
 
 
 def setpoint_raw(doc: dict[str, Any], v_mps: float) -> int:

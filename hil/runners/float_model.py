@@ -11,7 +11,7 @@ import numpy as np
 from designer import controller
 from designer.design import Design
 from hil.robot.plant import HIL_SUBSTEPS, Plant
-from hil.results.recorder import COLUMNS
+from hil.results.recorder import NUMERIC_COLUMNS
 from hil.robot.scenario import Scenario
 
 
@@ -29,4 +29,4 @@ def run(sc: Scenario, design: Design, substeps: int = HIL_SUBSTEPS) -> dict[str,
         rows.append([k * ts, *x[1:], *tau, vd])
         plant.step(tau, ts)
     cols = np.array(rows).T
-    return dict(zip(COLUMNS[:-1], cols))
+    return dict(zip(NUMERIC_COLUMNS, cols))

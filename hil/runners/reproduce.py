@@ -11,6 +11,7 @@ progress lines and the summary figure do not depend on which finished first.
 """
 from __future__ import annotations
 
+import contextlib
 import importlib.resources
 import json
 import multiprocessing
@@ -32,10 +33,12 @@ from designer.design_file import canonical_json
 from designer.errors import UserError
 from designer.fileio import write_atomic
 from designer.firmware_build import Artifacts, build_firmware
-from hil.runners import float_model
+from hil.runners import float_model, interrupt
 from hil.robot import scenario as scenarios
 from hil.results.metrics import Trajectory, compute, evaluate
+from hil.results.recorder import NUMERIC_COLUMNS
 from hil.results.plots import PLOT_CHOICES, fig4, start_method
+from hil.results.run_folder import safe_slug
 from hil.runners.session import RunResult, TransportOptions, run
 
 PAPER_SCENARIOS = ("paper-1", "paper-2", "paper-3")
@@ -261,12 +264,14 @@ class RunPool:
         if self.jobs > 1:
             for stream in (sys.stdout, sys.stderr):  # forked workers would flush their copies again
                 stream.flush()
-            self._pool = ProcessPoolExecutor(self.jobs, mp_context=multiprocessing.get_context(start_method()))
+            # each worker stops its run in order on a stop signal and writes its folder (hil/runners/interrupt.py)
+            self._pool = ProcessPoolExecutor(self.jobs, mp_context=multiprocessing.get_context(start_method()),
+                                             initializer=interrupt.install_in_worker)
         return self
 
     def _args(self, key: tuple[str, str]) -> tuple:
         name, transport = key
-        return self.doc, name, transport, self.art, self.runs_dir / f"{name}-{transport}", self.plot
+        return self.doc, name, transport, self.art, self.runs_dir / f"{safe_slug(name)}-{safe_slug(transport)}", self.plot
 
     def submit(self, name: str, transport: str) -> None:
         """Queue ``name`` over ``transport`` (runs start in the order queued)."""
@@ -303,6 +308,10 @@ class RunPool:
 
     def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
         if self._pool is not None:
+            if isinstance(exc, interrupt.Interrupted):  # stopped: pass the signal on (a SIGTERM reached only us)
+                for proc in list(self._pool._processes.values()):  # noqa: SLF001 - the pool keeps no public list
+                    with contextlib.suppress(OSError):
+                        os.kill(proc.pid, exc.signum)
             self._pool.shutdown(wait=True, cancel_futures=True)
 
 
@@ -311,7 +320,7 @@ def _arrays(folder: Path) -> dict[str, np.ndarray]:
     with open(folder / "trajectories.csv") as f:
         rows = list(csv.reader(f))
     head, body = rows[0], rows[1:]
-    return {h: np.array([float(r[i]) for r in body]) for i, h in enumerate(head) if h != "firmware_state"}
+    return {h: np.array([float(r[i]) for r in body]) for i, h in enumerate(head) if h in NUMERIC_COLUMNS}
 
 
 def _bit_identical(runs: dict[str, dict[str, RunResult]], transports: list[str]) -> dict[str, bool]:

@@ -15,11 +15,14 @@ from typing import Any, Iterator
 from designer.errors import UserError
 from designer.firmware_build import Artifacts
 from hil.links import link_budget
+from hil.faults.firmware_faults import FarEnd
 from hil.links.firmware_proc import FirmwareProcess
 from hil.links.link import Link, LinkError
 from hil.links.serial_link import SerialLink
 from hil.links.sil_link import SilLink
-from hil.runners.lockstep import HashMismatch, HilError, RunOutcome, run_lockstep
+from hil.runners.lockstep import ANSWER_TIMEOUT_S, HashMismatch, HilError, RunOutcome, run_lockstep
+from hil.runners import interrupt
+from hil.runners.interrupt import Interrupted
 from hil.results.metrics import Trajectory, compute, evaluate
 from hil.results.plots import FigureWorker, fig4
 from hil.runners.realtime import run_realtime
@@ -47,6 +50,7 @@ class TransportOptions:
     start_firmware: bool = True         # False: the firmware runs elsewhere (a board)
     mode: str = "lockstep"              # or "realtime": the firmware on its own clock
     core: str = "cortex-m3"             # pil: the emulated microcontroller (or cortex-m4)
+    answer_timeout_s: float = ANSWER_TIMEOUT_S  # lockstep: wait for a step's answer before it counts as missed
 
 
 @dataclass
@@ -60,10 +64,13 @@ class RunResult:
     checks: list
     budget: list[str]
     timing: dict[str, Any] = field(default_factory=dict)
+    steps_planned: int = 0
+    not_valid: str | None = None
+    """Realtime: why the run's figures do not stand for the firmware (the host missed its own schedule)."""
 
     @property
     def passed(self) -> bool:
-        return self.outcome.error is None and all(c.passed for c in self.checks)
+        return self.outcome.error is None and self.not_valid is None and all(c.passed for c in self.checks)
 
 
 @contextlib.contextmanager
@@ -98,6 +105,8 @@ def open_link(opts: TransportOptions, art: Artifacts, wire: Wire, folder: Path,
             if path is None:
                 fw = stack.enter_context(FirmwareProcess(art.host_program, ["--mode", opts.mode], announce="PTY"))
                 path = fw.announced
+                if extras is not None:  # hil/faults: kill and restart it
+                    extras["firmware"] = fw
             try:
                 port = serial.serial_for_url(path, baudrate=opts.baud, timeout=0.1, write_timeout=1.0)
             except (serial.SerialException, ValueError) as exc:
@@ -117,6 +126,8 @@ def open_link(opts: TransportOptions, art: Artifacts, wire: Wire, folder: Path,
                 hub = CanHub("127.0.0.1", 0)
                 hub.start()
                 stack.callback(hub.stop)
+                if extras is not None:  # hil/faults: a restarted firmware joins it
+                    extras["hub"] = hub
                 # tcp_tune: TCP_NODELAY and TCP_QUICKACK on python-can's side; without them
                 # Nagle's algorithm holds WHEELS behind IMU until a delayed ACK (~40 ms a step).
                 bus_kwargs = {"interface": "socketcand", "host": "127.0.0.1", "port": hub.port,
@@ -143,7 +154,9 @@ def open_link(opts: TransportOptions, art: Artifacts, wire: Wire, folder: Path,
             link = CanLink(bus)
             stack.callback(link.close)
             if opts.start_firmware and (hub is not None or opts.can_interface in ("socketcan", "socketcand")):
-                stack.enter_context(FirmwareProcess(art.host_program, fw_args, announce="CAN"))
+                fw = stack.enter_context(FirmwareProcess(art.host_program, fw_args, announce="CAN"))
+                if extras is not None:
+                    extras["firmware"] = fw
                 if hub is not None and not hub.wait_for_listeners(opts.can_channel, 2, timeout=CAN_READY_TIMEOUT_S):
                     raise HilError("the firmware did not join the CAN hub within 2 s")
             yield link
@@ -161,13 +174,19 @@ def instruction_stats(counts: list[tuple[int, int]], core: str) -> dict[str, Any
 
 
 def budget_lines(opts: TransportOptions, wire: Wire, rate: float) -> list[str]:
-    """The link budget of this transport, refused in one line when it does not fit."""
+    """The link budget of this transport, refused in one line when it does not fit.
+
+    Refused on a pseudo-terminal and on QEMU's UART too, which do not pace by
+    baud: the run stands for a UART of ``--baud``, which could not carry it.
+    """
     if opts.transport == "can":
-        return [link_budget.check(link_budget.can_budget(wire, rate, opts.can_bitrate)).line()]
+        if opts.can_bitrate <= 0:
+            raise UserError(f"--can-bitrate {opts.can_bitrate}: must be a positive bit rate")
+        return [link_budget.check(link_budget.can_budget(wire, rate, opts.can_bitrate, opts.mode)).line()]
     if opts.transport in ("serial", "pil"):
-        b = link_budget.serial_budget(wire, rate, opts.baud)
-        if opts.port is not None:  # a real UART paces by baud; a pseudo-terminal does not
-            link_budget.check(b)
+        if opts.baud <= 0:
+            raise UserError(f"--baud {opts.baud}: must be a positive baud rate")
+        b = link_budget.check(link_budget.serial_budget(wire, rate, opts.baud, opts.mode))
         paced = opts.port is not None and opts.transport == "serial"
         note = "" if paced else (" (QEMU's UART: not paced)" if opts.transport == "pil" else " (pseudo-terminal: not paced)")
         return [b.line() + note]
@@ -212,6 +231,9 @@ def run(doc: dict[str, Any], scenario: Scenario, art: Artifacts, opts: Transport
     """
     if opts.mode == "realtime" and opts.transport == "sil":
         raise UserError("--mode realtime needs a firmware with its own clock: use --transport serial or can")
+    if opts.mode == "realtime" and scenario.faults:
+        raise UserError(f"{scenario.name}: [[faults]] run in lockstep only (their decisions are per step): "
+                        "drop --mode realtime")
     wire = Wire(art.generated / "pipebot.dbc")
     rate = float(doc["sampled"]["rate_hz"])
     budget = budget_lines(opts, wire, rate)
@@ -222,48 +244,76 @@ def run(doc: dict[str, Any], scenario: Scenario, art: Artifacts, opts: Transport
     outcome = RunOutcome()
     timing: dict[str, Any] = {}
     extras: dict[str, Any] = {}
+    stopped: Interrupted | None = None
+    n_steps = scenario.periods(1.0 / rate)
     title = f"{scenario.name} over {opts.transport} (design {doc['design_hash'][:8]})"
-    try:
+    # A stop signal during the run raises at once; while the firmware starts or stops, and while the
+    # results are written, it waits (interrupt.py): nothing is left running or half-written
+    with interrupt.deferred():
         try:
-            with open_link(opts, art, wire, folder, extras) as link:
-                show = _progress(f"{scenario.name} over {opts.transport}") if progress else None
-                if opts.mode == "realtime":
-                    outcome, timing = run_realtime(doc, scenario, link, wire, recorder, allow_hash_mismatch, show)
-                else:
-                    outcome = run_lockstep(doc, scenario, link, wire, recorder, allow_hash_mismatch, show)
-                if "qemu" in extras:
-                    timing["instructions_per_step"] = instruction_stats(extras["qemu"].instructions(), opts.core)
-        except HashMismatch:
-            raise
-        except (HilError, LinkError) as exc:
-            outcome.error = str(exc)
-        arrays = recorder.arrays()
-        drawing = plot and figures is not None and len(arrays["t_s"]) > 1
-        if drawing:  # the figure process draws while this one writes the other files
-            figures.submit([(scenario.name, arrays)], arrays, folder / "fig4.png", title)
-    finally:
-        recorder.close()
-    metrics: dict[str, Any] = {}
-    checks = []
-    if len(arrays["t_s"]) > 1:
-        traj = Trajectory.from_arrays(arrays["t_s"], arrays["v_mps"], arrays["phi_rad"], arrays["phidot_radps"],
-                                      arrays["psi_rad"], arrays["psidot_radps"], arrays["tau1_Nm"],
-                                      arrays["tau2_Nm"], arrays["tau3_Nm"], arrays["v_ref_mps"])
-        metrics = compute(traj, scenario.metric_options)
-        checks = evaluate(scenario.checks, metrics)
-    write_metrics(folder, {
-        "scenario": scenario.name, "transport": opts.transport, "mode": opts.mode, "timing": timing,
-        "design_hash": doc["design_hash"], "firmware_design_hash32": outcome.firmware_hash32,
-        "steps": outcome.steps_done, "wall_s": outcome.wall_s,
-        "steps_per_s": outcome.steps_done / outcome.wall_s if outcome.wall_s else None,
-        "error": outcome.error, "metrics": metrics, "checks": [c.as_dict() for c in checks],
-        "firmware_status": outcome.status, "firmware_counters": outcome.counters,
-        "firmware_rejects": outcome.rejects, "firmware_states_seen": outcome.states_seen,
-        "link_budget": budget,
-    })
-    write_junit(folder, f"{scenario.name}.{opts.transport}", checks, outcome.error, outcome.wall_s)
-    if drawing:  # last: a figure that fails leaves the results written
-        figures.result()
-    elif plot and len(arrays["t_s"]) > 1:
-        fig4([(scenario.name, arrays)], arrays, folder / "fig4.png", title)
-    return RunResult(folder, opts.transport, outcome, metrics, checks, budget, timing)
+            try:
+                with open_link(opts, art, wire, folder, extras) as link, interrupt.allowed():
+                    show = _progress(f"{scenario.name} over {opts.transport}") if progress else None
+                    if opts.mode == "realtime":
+                        run_realtime(doc, scenario, link, wire, recorder, allow_hash_mismatch, show,
+                                     out=outcome, timing=timing)
+                    else:
+                        run_lockstep(doc, scenario, link, wire, recorder, allow_hash_mismatch, show, out=outcome,
+                                     far_end=FarEnd(opts, art, wire, folder, extras) if scenario.faults else None,
+                                     answer_timeout_s=opts.answer_timeout_s)
+                    if "qemu" in extras:
+                        timing["instructions_per_step"] = instruction_stats(extras["qemu"].instructions(), opts.core)
+            except HashMismatch:
+                raise
+            except (HilError, LinkError, OSError, UserError) as exc:
+                # OSError: the far end failed while being stopped; UserError: it died before it announced its
+                # port, or the port could not be opened. Either way a run folder that says so.
+                outcome.error = outcome.error or str(exc)
+            except Interrupted as exc:
+                stopped = exc
+            # the rows recorded are the steps done (a signal may fall between a row and the runner's count)
+            outcome.steps_done = recorder.steps
+            if stopped is not None:
+                outcome.error = f"{stopped} at step {outcome.steps_done} of {n_steps}"
+            arrays = recorder.arrays()
+            drawing = plot and figures is not None and len(arrays["t_s"]) > 1
+            if drawing:  # the figure process draws while this one writes the other files
+                figures.submit([(scenario.name, arrays)], arrays, folder / "fig4.png", title)
+        finally:
+            recorder.close()
+        not_valid = timing.get("not_valid") if opts.mode == "realtime" else None
+        metrics: dict[str, Any] = {}
+        checks = []
+        if len(arrays["t_s"]) > 1:
+            traj = Trajectory.from_arrays(arrays["t_s"], arrays["v_mps"], arrays["phi_rad"], arrays["phidot_radps"],
+                                          arrays["psi_rad"], arrays["psidot_radps"], arrays["tau1_Nm"],
+                                          arrays["tau2_Nm"], arrays["tau3_Nm"], arrays["v_ref_mps"])
+            metrics = compute(traj, scenario.metric_options)
+            metrics.update(outcome.fault_metrics)  # a fault scenario's (hil/faults/checks.py)
+            checks = evaluate(scenario.checks, metrics)
+        write_metrics(folder, {
+            "scenario": scenario.name, "transport": opts.transport, "mode": opts.mode, "timing": timing,
+            "design_hash": doc["design_hash"], "firmware_design_hash32": outcome.firmware_hash32,
+            "steps": outcome.steps_done, "steps_planned": n_steps, "wall_s": outcome.wall_s,
+            "steps_per_s": outcome.steps_done / outcome.wall_s if outcome.wall_s else None,
+            "error": outcome.error, "interrupted_by": stopped.name if stopped else None,
+            "realtime_not_valid": not_valid, "metrics": metrics, "checks": [c.as_dict() for c in checks],
+            "firmware_status": outcome.status, "firmware_counters": outcome.counters,
+            "firmware_rejects": outcome.rejects, "firmware_sequence": outcome.sequence,
+            "firmware_states_seen": outcome.states_seen,
+            "link_budget": budget,
+        })
+        write_junit(folder, f"{scenario.name}.{opts.transport}", checks, outcome.error, outcome.wall_s,
+                    not_valid=not_valid)
+        if drawing:  # last: a figure that fails leaves the results written
+            try:
+                figures.result()
+            except RuntimeError:  # the figure's process died (a stop signal to the whole group): draw it here
+                drawing = False
+        if plot and not drawing and len(arrays["t_s"]) > 1:
+            fig4([(scenario.name, arrays)], arrays, folder / "fig4.png", title)
+        result = RunResult(folder, opts.transport, outcome, metrics, checks, budget, timing, n_steps, not_valid)
+    if stopped is not None:
+        stopped.result = result
+        raise stopped
+    return result

@@ -38,13 +38,14 @@ def load_config(args: argparse.Namespace) -> Config:
 
 
 def run(args: argparse.Namespace) -> int:
+    cfg = load_config(args)  # a bad config is told before the numerics are imported
     # the designer's numerics (python-control, scipy) load here, not when the parser is built
     from designer.design import make_design
     from designer.design_file import canonical_json
     from designer.fileio import write_atomic
     from designer.report import summary
 
-    design = make_design(load_config(args), discrete=args.discrete)
+    design = make_design(cfg, discrete=args.discrete)
     text = canonical_json(design.doc)
     out = Path(args.output) / "design.json"
     try:

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import argparse
-import time
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -23,14 +23,32 @@ def add_transport_arguments(p: argparse.ArgumentParser) -> None:
                    help="extra python-can bus option (repeatable)")
     p.add_argument("--external-firmware", action="store_true",
                    help="the firmware runs elsewhere (a board): do not start the host program")
+    p.add_argument("--answer-timeout", type=float, default=1.0, metavar="S",
+                   help="lockstep: seconds to wait for a step's answer before it counts as missed (default 1; "
+                        "shorter only over a link known to lose frames: a slow answer then counts as lost)")
     p.add_argument("--allow-hash-mismatch", action="store_true", help="accept a firmware built from another design")
     p.add_argument("--design", metavar="FILE", default="build/design.json", help="default: build/design.json")
     p.add_argument("--build-dir", metavar="DIR", default="build", help="where the firmware is built (default build/)")
     p.add_argument("--cc", default="gcc", help="C compiler for the firmware (default gcc)")
 
 
+EXIT_STATUSES = """exit status:
+  0    every check passed
+  1    a check failed
+  2    an error: bad input, or the run could not go on (the firmware died, the link broke); one line on
+       stderr, and the run folder holds what was done (junit.xml has an <error>)
+  3    a realtime run that is not valid: the host, not the firmware, missed its deadlines (its sends more
+       than half a period late in over 1 % of the periods, or a gap between sends as long as the
+       firmware's watchdog); this comes before 2 and 1, whose causes such a run cannot tell
+  130  interrupted by SIGINT (Ctrl-C); 143 by SIGTERM, 129 by SIGHUP (128 + the signal): the firmware is
+       stopped and the run so far is written"""
+
+CHECK_FAILED, ERROR, NOT_VALID = 1, 2, 3
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("hil", help="run a scenario against the firmware (sil, serial, can or pil) and check it")
+    p = sub.add_parser("hil", help="run a scenario against the firmware (sil, serial, can or pil) and check it",
+                       epilog=EXIT_STATUSES, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default="paper-3", help="built-in name (paper-1..3) or a TOML file (default paper-3)")
     p.add_argument("--transport", choices=("sil", "serial", "can", "pil"), default="sil",
                    help="pil: the Cortex-M image in QEMU over its emulated UART")
@@ -54,22 +72,37 @@ def transport_options(args: argparse.Namespace, transport: str):
         if not sep or not key:
             raise UserError(f"--can-option {item!r}: expected KEY=VALUE")
         extra[key] = value
+    timeout = getattr(args, "answer_timeout", 1.0)
+    if not 0.001 <= timeout <= 60.0:  # also refuses nan
+        raise UserError(f"--answer-timeout {timeout:g}: give a number of seconds from 0.001 to 60")
     return TransportOptions(transport=transport, port=args.port, baud=args.baud, can_interface=args.can_interface,
                             can_channel=args.can_channel, can_bitrate=args.can_bitrate, can_options=extra,
                             start_firmware=not args.external_firmware, mode=getattr(args, "mode", "lockstep"),
-                            core=getattr(args, "core", "cortex-m3"))
+                            core=getattr(args, "core", "cortex-m3"), answer_timeout_s=timeout)
 
 
 def run(args: argparse.Namespace) -> int:
     from hil.results.plots import FigureWorker
+    from hil.runners.interrupt import Interrupted, stop_on_signals
 
-    if args.plots == "none" or args.mode == "realtime":
-        # realtime: nothing may compete with the run for the cores; the figure follows it, in this process
-        return _run(args, None, args.plots != "none")
-    # lockstep: the figure's process starts first and imports matplotlib while this one imports the harness
-    # and runs; only the drawing is left when the run ends
-    with FigureWorker() as figures:
-        return _run(args, figures, True)
+    try:
+        with stop_on_signals():  # SIGINT, SIGTERM, SIGHUP: the run stops, its folder is written
+            if args.plots == "none" or args.mode == "realtime":
+                # realtime: nothing may compete with the run for the cores; the figure follows it, in this process
+                return _run(args, None, args.plots != "none")
+            # lockstep: the figure's process starts first and imports matplotlib while this one imports the
+            # harness and runs; only the drawing is left when the run ends
+            with FigureWorker() as figures:
+                return _run(args, figures, True)
+    except Interrupted as exc:
+        r = exc.result
+        if r is None:
+            print(f"pipebot hil: {exc} before the run started", file=sys.stderr)
+        else:
+            o = r.outcome
+            print(f"pipebot hil: {exc} at step {o.steps_done} of {r.steps_planned} ({o.wall_s:.2f} s); the firmware "
+                  f"is stopped and the run so far is in {r.folder}/", file=sys.stderr)
+        return exc.exit_status
 
 
 def _run(args: argparse.Namespace, figures: FigureWorker | None, plot: bool) -> int:
@@ -77,41 +110,74 @@ def _run(args: argparse.Namespace, figures: FigureWorker | None, plot: bool) -> 
 
     doc = load_design(args.design)  # a missing design is told before the harness is imported
 
-    from designer.firmware_build import build_firmware
     from hil.robot import scenario as scenarios
+
+    # a bad scenario (and too few or too many steps) is told before the harness is imported or anything written
+    sc = scenarios.load(args.scenario)
+    sc.periods(1.0 / float(doc["sampled"]["rate_hz"]))
+
+    from designer.firmware_build import build_firmware
+    from hil.results.run_folder import default_run_folder
+    from hil.runners.interrupt import Interrupted
     from hil.runners.session import run as run_session
 
-    sc = scenarios.load(args.scenario)
     art = build_firmware(doc, args.build_dir, args.cc)
     if args.transport == "pil":
         from dataclasses import replace
 
         art = replace(art, elf=build_firmware(doc, args.build_dir, target=args.core).elf)
-    folder = Path(args.output) if args.output else Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{sc.name}-{args.transport}"
-    result = run_session(doc, sc, art, transport_options(args, args.transport), folder, args.allow_hash_mismatch,
-                         plot=plot, figures=figures)
+    folder = Path(args.output) if args.output else default_run_folder(sc.name, args.transport)  # the name is made safe
+    try:
+        result = run_session(doc, sc, art, transport_options(args, args.transport), folder, args.allow_hash_mismatch,
+                             plot=plot, figures=figures)
+    except Interrupted as exc:
+        if exc.result is not None:
+            _summary(exc.result, sc.name, args.transport)
+        raise
+    _summary(result, sc.name, args.transport)
+    print(f"results in {folder}/")
+    o = result.outcome
+    if result.not_valid:  # first: a run the host starved ends in errors that are not the firmware's
+        also = f"; and then: {o.error}" if o.error else ""
+        print(f"pipebot hil: realtime run not valid: {result.not_valid}{also} (results in {folder}/)", file=sys.stderr)
+        return NOT_VALID
+    if o.error:
+        print(f"pipebot hil: {o.error} (the run so far is in {folder}/)", file=sys.stderr)
+        return ERROR
+    return 0 if result.passed else CHECK_FAILED
+
+
+def _summary(result, name: str, transport: str) -> None:
+    """What was done, also when the run stopped early: steps, time, states, timing, checks."""
     for line in result.budget:
         print(f"link budget  {line}")
     o = result.outcome
     rate = f", {o.steps_done / o.wall_s:.0f} steps/s" if o.wall_s else ""
-    print(f"{sc.name} over {args.transport}: {o.steps_done} steps in {o.wall_s:.2f} s{rate}; "
-          f"firmware states {' -> '.join(o.states_seen) or '?'}")
-    lat = result.timing.get("command_latency") if result.timing else None
+    of = f" of {result.steps_planned}" if o.steps_done != result.steps_planned else ""
+    print(f"{name} over {transport}: {o.steps_done}{of} steps in {o.wall_s:.2f} s{rate}; "
+          f"firmware states {' -> '.join(o.states_seen) or 'none reported'}")
+    tm = result.timing or {}
+    lat = tm.get("command_latency")
     if lat and lat["median_ms"] is not None:
-        j = result.timing["jitter_ms"]
-        print(f"  command latency median {lat['median_ms']:.3f} ms, p99 {lat['p99_ms']:.3f} ms, max {lat['max_ms']:.3f} ms; "
-              f"jitter {j['std']:.3f} ms std; late periods {result.timing['harness_late_periods']}, "
-              f"firmware overruns {result.timing['firmware_overruns']}")
+        j = tm["jitter_ms"]
+        print(f"  firmware: command latency median {lat['median_ms']:.3f} ms, p99 {lat['p99_ms']:.3f} ms, "
+              f"max {lat['max_ms']:.3f} ms; jitter {j['std']:.3f} ms std; overruns {tm['firmware_overruns']}")
+    late = tm.get("harness_lateness")
+    if late and late["median_ms"] is not None:
+        print(f"  harness:  its sends late by median {late['median_ms']:.3f} ms, p99 {late['p99_ms']:.3f} ms, "
+              f"max {late['max_ms']:.3f} ms; {tm['harness_late_periods']} of {o.steps_done} periods late by more "
+              f"than half a period; longest gap between sends {_fmt(tm['harness_max_send_gap_ms'])} ms")
     ins = result.timing.get("instructions_per_step") if result.timing else None
     if ins and ins["steps"]:
         print(f"  {ins['core']}: {ins['min']} / {ins['median']:g} / {ins['max']} instructions per control step "
               f"(min / median / max over {ins['steps']} steps, QEMU -icount)")
+    judged = not o.error and not result.not_valid
     for c in result.checks:
-        print(f"  {'PASS' if c.passed else 'FAIL'}  {c.name}: {c.metric} = {_fmt(c.measured)} (needs {c.compare} {c.threshold})")
-    print(f"results in {folder}/")
-    if o.error:
-        raise UserError(f"{o.error} (the run so far is in {folder}/)")
-    return 0 if result.passed else 1
+        mark = ("PASS" if c.passed else "FAIL") if judged else "n/a "
+        print(f"  {mark}  {c.name}: {c.metric} = {_fmt(c.measured)} (needs {c.compare} {c.threshold})")
+    if result.checks and not judged:
+        print("  (checks not judged: " + ("the realtime run is not valid" if result.not_valid else
+                                          "the run did not complete") + ")")
 
 
 def _fmt(v) -> str:

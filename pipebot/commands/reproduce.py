@@ -11,7 +11,9 @@ from designer.errors import UserError
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("reproduce", help="design, generate, build and run paper-1..3 over each transport; "
-                                         "print the paper's claims beside what was measured")
+                                         "print the paper's claims beside what was measured",
+                       epilog="exit status: 0 the table was written; 2 an error (one line); 130 interrupted by "
+                              "SIGINT (143 SIGTERM, 129 SIGHUP): the runs stop and write their folders")
     p.add_argument("--transports", default="sil,serial,can,pil",
                    help="comma-separated (default sil,serial,can,pil; pil is left out, saying so, without QEMU)")
     p.add_argument("-o", "--output", metavar="DIR", default="runs/reproduce", help="default: runs/reproduce/")
@@ -42,10 +44,19 @@ def run(args: argparse.Namespace) -> int:
     for t in transports:
         if t not in TRANSPORTS:
             raise UserError(f"--transports: {t!r} is not one of {', '.join(TRANSPORTS)}")
+    from hil.runners.interrupt import Interrupted, stop_on_signals
+
     quiet = args.json
-    table = run_all(Path(args.output), transports, args.cc, plots=args.plots, jobs=args.jobs,
-                    progress=(lambda s: print(s, flush=True, file=sys.stderr)) if quiet else
-                    (lambda s: print(s, flush=True)))
+    try:
+        with stop_on_signals():  # SIGINT, SIGTERM, SIGHUP: every run stops in order and writes its folder
+            table = run_all(Path(args.output), transports, args.cc, plots=args.plots, jobs=args.jobs,
+                            progress=(lambda s: print(s, flush=True, file=sys.stderr)) if quiet else
+                            (lambda s: print(s, flush=True)))
+    except Interrupted as exc:
+        print(f"pipebot reproduce: {exc}; the firmware processes are stopped, each run that had started is in "
+              f"{Path(args.output) / 'runs'}/ with what it did (metrics.json, junit.xml); no table was written",
+              file=sys.stderr)
+        return exc.exit_status
     if args.json:
         print(json.dumps(table, indent=2, sort_keys=True))
         return 0
