@@ -49,7 +49,8 @@ CHECK_FAILED, ERROR, NOT_VALID = 1, 2, 3
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("hil", help="run a scenario against the firmware (sil, serial, can or pil) and check it",
                        epilog=EXIT_STATUSES, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scenario", default="paper-3", help="built-in name (paper-1..3) or a TOML file (default paper-3)")
+    p.add_argument("--scenario", default="paper-3", help="built-in name (paper-1..3, or a fault scenario: see `pipebot faults`) or a TOML file "
+                        "(default paper-3)")
     p.add_argument("--transport", choices=("sil", "serial", "can", "pil"), default="sil",
                    help="pil: the Cortex-M image in QEMU over its emulated UART")
     p.add_argument("--core", choices=("cortex-m3", "cortex-m4"), default="cortex-m3", help="pil: the microcontroller")
