@@ -16,22 +16,16 @@ in the same frames, one deframer); its verdict there says ``(model)``.
 from __future__ import annotations
 
 import json
-from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
-from designer import config
-from designer.codegen import generate
-from designer.design import make_design
-from designer.design_file import canonical_json
 from designer.fileio import write_atomic
-from designer.firmware_build import build_firmware
 from designer.wire import REASONS
 from hil.faults.doc import EXPLAINED
 from hil.robot import scenario as scenarios
-from hil.runners.reproduce import PIL_CORE, RunPool, _arrays, _shown, default_jobs, pil_missing
+from hil.runners.reproduce import RunPool, _arrays, default_jobs, prepare
 from hil.runners.session import RunResult
 
 OWN_FAULTS = {"serial_ber": ("serial", "pil"), "can_corrupt": ("can",)}
@@ -102,20 +96,8 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", progress: Callabl
         The scenarios (default: every built-in fault scenario).
     """
     out.mkdir(parents=True, exist_ok=True)
-    design = make_design(config.load(preset="paper"))
-    write_atomic(out / "build" / "design.json", canonical_json(design.doc))
-    generate(design.doc, out / "build" / "generated")
-    notes: list[str] = []
-    missing = pil_missing() if "pil" in transports else None
-    if missing:
-        transports = [t for t in transports if t != "pil"]
-        notes.append(f"pil column left out: {missing}")
-        progress(notes[-1])
-    art = build_firmware(design.doc, out / "build", cc, ("host", "sil"))
-    if "pil" in transports:
-        art = replace(art, elf=build_firmware(design.doc, out / "build", target=PIL_CORE).elf)
-    progress(f"design {design.hash[:16]}, watchdog {design.doc['inputs']['config']['firmware']['watchdog_periods']} "
-             f"periods; firmware built with {cc}: {_shown(art.host_program)}")
+    design, transports, notes, art = prepare(out, transports, cc, progress)
+    progress(f"watchdog {design.doc['inputs']['config']['firmware']['watchdog_periods']} period(s)")
     names = names or fault_scenarios()
     order = [(n, t) for n in names for t in transports]
     results: dict[tuple[str, str], RunResult] = {}

@@ -22,7 +22,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, Thr
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -105,6 +105,42 @@ def gain_row(design: Design, transports: list[str]) -> Row:
     return row
 
 
+
+def prepare(out: Path, transports: list[str], cc: str, progress: Callable[[str], None],
+            while_compiling: Callable[[Design], None] | None = None) -> tuple[Design, list[str], list[str], Artifacts]:
+    """Design the ``paper`` preset, generate and build into ``out/build``: what ``reproduce`` and ``faults`` share.
+
+    Returns the design, the transports that can run (pil is left out, with a
+    note, where its toolchain or QEMU is missing), the notes, and the
+    firmware. ``while_compiling(design)`` runs while the compilers do.
+    """
+    design = make_design(config.load(preset="paper"))
+    write_atomic(out / "build" / "design.json", canonical_json(design.doc))
+    smp = design.doc["sampled"]
+    progress(f"design {design.hash[:16]}: K computed; loops sampled at {smp['rate_hz']:g} Hz have spectral radius "
+             f"{smp['stabilizer']['spectral_radius']:.4f} (stabilizer) and {smp['velocity']['spectral_radius']:.4f} (velocity)")
+    generate(design.doc, out / "build" / "generated")
+    notes: list[str] = []
+    missing = pil_missing() if "pil" in transports else None
+    if missing:
+        transports = [t for t in transports if t != "pil"]
+        notes.append(f"pil column left out: {missing}")
+    # three make runs at once, each waiting on its compiler: the host program and the SIL library are one
+    # compiler call each into fw-CC/ (firmware/Makefile: no object shared between them), the image its own folder
+    with ThreadPoolExecutor(3) as ex:
+        host = [ex.submit(build_firmware, design.doc, out / "build", cc, (t,)) for t in ("host", "sil")]
+        elf = ex.submit(build_firmware, design.doc, out / "build", target=PIL_CORE) if "pil" in transports else None
+        if while_compiling is not None:
+            while_compiling(design)
+        art = [f.result() for f in host][0]  # fw-CC/ holds both the host program and the SIL library
+        art = replace(art, elf=elf.result().elf) if elf else art
+    progress(f"firmware built with {cc}: {_shown(art.host_program)}")
+    if missing:
+        progress(notes[-1])
+    elif art.elf is not None:
+        progress(f"{PIL_CORE} image built: {_shown(art.elf)}")
+    return design, transports, notes, art
+
 def run_all(out: Path, transports: list[str], cc: str = "gcc", plots: str = DEFAULT_PLOTS,
             progress=print, jobs: int | None = None) -> dict[str, Any]:
     """Run the whole reproduction into ``out``; returns the table as a dict.
@@ -129,32 +165,12 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", plots: str = DEFA
     if plots not in PLOT_CHOICES:
         raise UserError(f"--plots {plots}: choose one of {', '.join(PLOT_CHOICES)}")
     out.mkdir(parents=True, exist_ok=True)
-    design = make_design(config.load(preset="paper"))
-    write_atomic(out / "build" / "design.json", canonical_json(design.doc))
-    smp = design.doc["sampled"]
-    progress(f"design {design.hash[:16]}: K computed; loops sampled at {smp['rate_hz']:g} Hz have spectral radius "
-             f"{smp['stabilizer']['spectral_radius']:.4f} (stabilizer) and {smp['velocity']['spectral_radius']:.4f} (velocity)")
-    generate(design.doc, out / "build" / "generated")
-    notes: list[str] = []
-    missing = pil_missing() if "pil" in transports else None
-    if missing:
-        transports = [t for t in transports if t != "pil"]
-        notes.append(f"pil column left out: {missing}")
     float_arrays: dict[str, dict[str, np.ndarray]] = {}
-    # three make runs at once, each waiting on its compiler: the host program and the SIL library are one
-    # compiler call each into fw-CC/ (firmware/Makefile: no object shared between them), the image its own folder
-    with ThreadPoolExecutor(3) as ex:
-        host = [ex.submit(build_firmware, design.doc, out / "build", cc, (t,)) for t in ("host", "sil")]
-        elf = ex.submit(build_firmware, design.doc, out / "build", target=PIL_CORE) if "pil" in transports else None
-        for name in PAPER_SCENARIOS:  # the floating-point reference, while they compile
+
+    def float_runs(design: Design) -> None:  # the floating-point reference, while the firmware compiles
+        for name in PAPER_SCENARIOS:
             float_arrays[name] = float_model.run(scenarios.load(name), design)
-        art = [f.result() for f in host][0]  # fw-CC/ holds both the host program and the SIL library
-        art = replace(art, elf=elf.result().elf) if elf else art
-    progress(f"firmware built with {cc}: {_shown(art.host_program)}")
-    if missing:
-        progress(notes[-1])
-    elif art.elf is not None:
-        progress(f"{PIL_CORE} image built: {_shown(art.elf)}")
+    design, transports, notes, art = prepare(out, transports, cc, progress, while_compiling=float_runs)
 
     columns = ["float model", *transports]
     instructions: dict[str, Any] = {}
