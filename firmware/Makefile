@@ -199,3 +199,51 @@ cortex-m-selftest: cortex-m3-selftest cortex-m4-selftest
 cortex-m-ldflags:
 	@echo $(subst $(CM_LD),$(abspath $(CM_LD)),$(ST_LDFLAGS))
 	@echo $(CM_LIBS)
+
+# ---- fuzz: libFuzzer harnesses for every parser of bytes from outside --------
+#
+#   make fuzz BUILD=../build     -> $(FUZZ_OUT)/fuzz_HARNESS, one per harness:
+#     deframer    the serial deframer, any stream in any chunks (codec/)
+#     app         the generated decoders and the application, state kept
+#                 across the messages of one input (core/, $(GEN)/pb_messages.c)
+#     socketcand  the socketcand client's parser (ports/posix/pb_socketcand_proto.c)
+#     serial_app  structure-aware: valid frames (COBS + CRC) around mutated
+#                 payloads, through the deframer into the application
+#   make -s fuzz-harnesses       -> their names, one line
+#
+# clang only (-fsanitize=fuzzer; on Debian 12 the runtimes are in
+# libclang-rt-14-dev), with ASan and UBSan, and UBSan's findings fatal.
+# FUZZ_DEFS adds defines (tests/test_fuzz_c.py plants bugs with
+# -DPB_FUZZ_PLANT=N). Run one with a fresh folder first, so that what it
+# finds is not written into the committed seeds:
+#   $(FUZZ_OUT)/fuzz_app -max_total_time=60 /tmp/new fuzz/corpus/app
+# firmware/fuzz/make_corpus.py writes the seeds (fuzz/corpus/HARNESS/).
+
+FUZZ_CC ?= clang
+FUZZ_OUT ?= $(BUILD)/fuzz
+FUZZ_CFLAGS ?= $(WARN) -g -O1 -fno-omit-frame-pointer
+FUZZ_SAN := -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all
+FUZZ_DEFS ?=
+FUZZ_HARNESSES := deframer app socketcand serial_app
+FUZZ_CODEC := codec/pb_crc16.c codec/pb_cobs.c codec/pb_serial_frame.c
+FUZZ_APP := core/pb_control.c core/pb_supervisor.c core/pb_app.c $(GEN)/pb_ctrl_step_design.c $(GEN)/pb_messages.c
+FUZZ_SRC_deframer := fuzz/fuzz_deframer.c $(FUZZ_CODEC)
+FUZZ_SRC_app := fuzz/fuzz_app.c $(FUZZ_APP)
+FUZZ_SRC_socketcand := fuzz/fuzz_socketcand.c ports/posix/pb_socketcand_proto.c
+FUZZ_SRC_serial_app := fuzz/fuzz_serial_app.c $(FUZZ_CODEC) $(FUZZ_APP)
+FUZZ_HEADERS := $(wildcard fuzz/*.h core/*.h codec/*.h ports/posix/pb_socketcand_proto.h) \
+	$(GEN)/pb_design.h $(GEN)/pb_messages.h
+FUZZ_CPPFLAGS := -Ifuzz -Icore -Icodec -Iports/posix -I$(GEN) $(CTRL_DEFS) $(FUZZ_DEFS)
+
+# $(1): a harness name
+define FUZZ_TARGET
+$$(FUZZ_OUT)/fuzz_$(1): $$(FUZZ_SRC_$(1)) $$(FUZZ_HEADERS)
+	@mkdir -p $$(@D)
+	$$(FUZZ_CC) $$(FUZZ_CPPFLAGS) $$(FUZZ_CFLAGS) $$(FUZZ_SAN) -o $$@ $$(FUZZ_SRC_$(1))
+endef
+$(foreach h,$(FUZZ_HARNESSES),$(eval $(call FUZZ_TARGET,$(h))))
+
+.PHONY: fuzz fuzz-harnesses
+fuzz: $(FUZZ_HARNESSES:%=$(FUZZ_OUT)/fuzz_%)
+fuzz-harnesses:
+	@echo $(FUZZ_HARNESSES)
