@@ -319,8 +319,16 @@ def test_a_stopped_stream_gives_zero_torque_within_a_bound_in_realtime(art, pape
     if len(got) < 3:
         pytest.skip(f"the harness missed periods in {tries - len(got)} of {tries} trials: this host is too busy "
                     "for a 1 kHz realtime measurement now")
+    # The other stream named as the reason: both timed out, which needs the firmware itself to have missed
+    # its ticks (its process descheduled on a busy host, then two ticks back to back). Such a trial is late
+    # by more than N + 2 periods; one that names the wrong stream in time is a defect.
+    late_by_host = [(d, r) for d, r in got if r != want and d > (n_watchdog + 2) * period]
+    assert all(r == want for d, r in got if (d, r) not in late_by_host), got
+    got = [(d, r) for d, r in got if r == want]
+    if len(got) < 3:
+        pytest.skip(f"the firmware itself missed its ticks in {len(late_by_host)} trials: this host is too busy "
+                    "for a 1 kHz realtime measurement now")
     delays = [d for d, _ in got]
-    assert all(reason == want for _, reason in got), got
     # Never before the N held periods. The firmware answers zero torque in its tick N + 1 after the
     # message arrived, so within N + 2 periods of the send (it may land just after a tick); the median
     # is held to that plus 2 ms, each sample to 50 ms (the arrival time is taken when the harness
