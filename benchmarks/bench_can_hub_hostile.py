@@ -230,10 +230,12 @@ def _fmt(values: list, digits: int = 1) -> str:
 
 
 def _row(name: str, kind: str, runs: list[dict]) -> str:
+    from hil.results.report import md_cell  # an error message is free text: its "|" must not split the row
+
     if any("error" in r for r in runs):
         errors = [r["error"] for r in runs if "error" in r]
         return (f"| {kind} | {name} | good client locked out in {len(errors)} of {len(runs)} runs "
-                f"({errors[0]}) | | | | | "
+                f"({md_cell(errors[0])}) | | | | | "
                 f"{sum(r['hub_alive'] for r in runs)}/{len(runs)} |")
     mib = [r["hwm_kib"] / 1024 if r["hwm_kib"] else None for r in runs]
     kq = [r["kernel_kib"] / 1024 if r["kernel_kib"] is not None else None for r in runs]

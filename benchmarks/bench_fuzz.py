@@ -31,6 +31,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "firmware" / "fuzz"))
 import fuzz_run  # noqa: E402
 
+from hil.results.report import md_cell  # noqa: E402
+
 
 def clang_version() -> str:
     out = subprocess.run(["clang", "--version"], capture_output=True, text=True, timeout=30, check=False).stdout
@@ -66,7 +68,7 @@ def table(rows, started: str, design_hash: str, runs: int, loads: list[str]) -> 
     for h, r, verdict in rows:
         per_wall = (r.executions or 0) / r.wall_s if r.wall_s else 0.0
         lines.append(f"| {h} | {r.executions or 0:,} | {r.exec_per_s or 0:,} | {per_wall:,.0f} | {r.cov} | {r.ft} | "
-                     f"{r.corpus_units} | {r.wall_s:.0f} | {verdict} |")
+                     f"{r.corpus_units} | {r.wall_s:.0f} | {md_cell(verdict)} |")  # a finding is free text
     lines.append("")
     return "\n".join(lines)
 

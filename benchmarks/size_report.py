@@ -402,9 +402,9 @@ def render(sizes: list[TargetSize], costs: list[StepCost] | None = None, markdow
 
 def _table(rows, markdown: bool) -> list[str]:
     if markdown:
-        out = ["| " + " | ".join(rows[0]) + " |", "|" + "---|" * len(rows[0])]
-        out += ["| " + " | ".join(r) + " |" for r in rows[1:]]
-        return out
+        from hil.results.report import md_row  # cells escaped: a "|" cannot split a row
+
+        return [md_row(rows[0]), "|" + "---|" * len(rows[0])] + [md_row(r) for r in rows[1:]]
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     return ["  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
             for r in rows]

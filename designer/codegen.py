@@ -31,6 +31,26 @@ OUTPUTS = {
 }
 
 
+# Control periods between two sends of each cyclic message: the firmware sends TORQUE every period
+# and STATUS every 10, COUNTERS, REJECTS and SEQUENCE every 100 (firmware/core/pb_app.c, STATUS_EVERY,
+# COUNTERS_EVERY); the harness IMU, WHEELS and (lockstep) SYNC every period. hil/links/link_budget.py
+# budgets the same rates (tests/test_dbc_attributes.py holds the two equal). A message not named here is
+# sent on an event: SETPOINT when the set-point or the mode changes.
+SEND_EVERY_PERIODS = {"IMU": 1, "WHEELS": 1, "SYNC": 1, "TORQUE": 1, "STATUS": 10,
+                      "COUNTERS": 100, "REJECTS": 100, "SEQUENCE": 100}
+
+
+def cycle_times_ms(doc: dict[str, Any]) -> dict[str, int]:
+    """Each message's DBC ``GenMsgCycleTime``: its period in whole ms at the design's rate, 0 for an event message.
+
+    A cyclic message's period is rounded to the nearest ms but kept at least 1 (0 would mean "on an
+    event"); at 1 kHz every period is exact.
+    """
+    rate = float(doc["sampled"]["rate_hz"])
+    return {m.name: max(1, round(SEND_EVERY_PERIODS[m.name] * 1e3 / rate)) if m.name in SEND_EVERY_PERIODS else 0
+            for m in wire.messages(doc)}
+
+
 @dataclass(frozen=True)
 class Macro:
     """One ``#define``: name, C value, and the comment with real value and unit."""
@@ -142,6 +162,7 @@ def context(doc: dict[str, Any]) -> dict[str, Any]:
         "rate_hz": f"{rate:g}",
         "timing": timing, "formats": formats, "lqr": lqr, "pid": pid_m, "supervisor": supervisor,
         "messages": wire.messages(doc),
+        "cycle_ms": cycle_times_ms(doc),
         **step_context(doc),  # the specialised step (designer/step_codegen.py)
     }
 

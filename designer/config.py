@@ -15,27 +15,34 @@ from typing import Any, Callable
 import numpy as np
 
 from designer.errors import ConfigError, shown
+from designer.keydoc import KeyDoc
 from designer.tomlfile import parse_validated, read_text
 
 
-def _positive(v: float) -> str | None:
-    return None if v > 0 else "must be > 0"
+@dataclass(frozen=True)
+class Rule:
+    """A value check and the range it accepts, as docs/config.md prints it (``pipebot config-doc``).
+
+    ``test(value)`` is None for an accepted value, else what is wrong ("must be > 0").
+    """
+
+    test: Callable[[Any], str | None]
+    text: str
+
+    def __call__(self, value: Any) -> str | None:
+        return self.test(value)
 
 
-def _non_negative(v: float) -> str | None:
-    return None if v >= 0 else "must be >= 0"
+_positive = Rule(lambda v: None if v > 0 else "must be > 0", "> 0")
+_non_negative = Rule(lambda v: None if v >= 0 else "must be >= 0", ">= 0")
 
 
-def _finite(v: float) -> str | None:
-    return None
-
-
-def _float_range(lo: float, hi: float, why: str) -> Callable[[float], str | None]:
+def _float_range(lo: float, hi: float, why: str) -> Rule:
     def check(v: float) -> str | None:
         if v <= 0 < lo:
             return "must be > 0"
         return None if lo <= v <= hi else f"must be from {lo:g} to {hi:g} ({why})"
-    return check
+    return Rule(check, f"{lo:g} to {hi:g}")
 
 
 # Bounds on what sizes time or leaves the model's range; tests/hostile/configs holds files beyond each.
@@ -48,79 +55,89 @@ MAX_FLOW_MPS = 10.0
 1e300 m/s makes the drag of eq. (1) overflow to inf and the simulated robot NaN."""
 
 
-def _one_of(*choices: str) -> Callable[[Any], str | None]:
+def _one_of(*choices: str) -> Rule:
     def check(v: Any) -> str | None:
         return None if v in choices else "must be one of " + ", ".join(repr(c) for c in choices)
-    return check
+    return Rule(check, " or ".join(f'"{c}"' for c in choices))
 
 
-def _int_range(lo: int, hi: int) -> Callable[[Any], str | None]:
+def _int_range(lo: int, hi: int) -> Rule:
     def check(v: Any) -> str | None:
         return None if lo <= v <= hi else f"must be an integer from {lo} to {hi}"
-    return check
+    return Rule(check, f"{lo} to {hi}")
+
+
+_flow = Rule(lambda v: None if abs(v) <= MAX_FLOW_MPS else
+             f"must be within +-{MAX_FLOW_MPS:g} m/s (water mains run at 1-3 m/s)", f"-{MAX_FLOW_MPS:g} to {MAX_FLOW_MPS:g}")
+# Q and R: symmetric, Q positive semi-definite and R positive definite (_check_weights, eq. 5)
+_weights = {"Q": Rule(lambda v: None, "symmetric, positive semi-definite"),
+            "R": Rule(lambda v: None, "symmetric, positive definite")}
 
 
 @dataclass(frozen=True)
 class Key:
-    """One configuration key: its type, its check and what it means."""
+    """One configuration key: its type, its check, what it means and its unit ("" for a number without one)."""
 
     kind: str  # "float", "int", "str", "matrix"
-    check: Callable[[Any], str | None]
+    check: Rule
     doc: str
+    unit: str = ""
 
 
-# The schema: section -> key -> Key. Units are in the key names.
+# The schema: section -> key -> Key. The unit is also in the key's name; docs/config.md is generated from
+# this table (`pipebot config-doc`), so a key, its range and its unit are written here only.
 SCHEMA: dict[str, dict[str, Key]] = {
     "robot": {
-        "mass_kg": Key("float", _positive, "robot mass m (Table 1)"),
-        "Iyy_kgm2": Key("float", _positive, "moment of inertia about y (Table 1)"),
-        "Izz_kgm2": Key("float", _positive, "moment of inertia about z (Table 1)"),
-        "arm_length_m": Key("float", _positive, "arm length L_a (Table 1)"),
-        "wheel_radius_m": Key("float", _positive, "wheel radius R (Table 1)"),
+        "mass_kg": Key("float", _positive, "robot mass m (Table 1)", "kg"),
+        "Iyy_kgm2": Key("float", _positive, "moment of inertia about y (Table 1)", "kg*m^2"),
+        "Izz_kgm2": Key("float", _positive, "moment of inertia about z (Table 1)", "kg*m^2"),
+        "arm_length_m": Key("float", _positive, "arm length L_a (Table 1)", "m"),
+        "wheel_radius_m": Key("float", _positive, "wheel radius R (Table 1)", "m"),
     },
     "pipe": {
-        "diameter_m": Key("float", _positive, "pipe diameter D"),
-        "flow_velocity_mps": Key("float", lambda v: None if abs(v) <= MAX_FLOW_MPS else
-                                 f"must be within +-{MAX_FLOW_MPS:g} m/s (water mains run at 1-3 m/s)",
-                                 "flow velocity V_f, along +x"),
+        "diameter_m": Key("float", _positive, "pipe diameter D", "m"),
+        "flow_velocity_mps": Key("float", _flow, "flow velocity V_f, along +x", "m/s"),
     },
     "drag": {
-        "water_density_kgpm3": Key("float", _positive, "rho in eq. (1)"),
+        "water_density_kgpm3": Key("float", _positive, "rho in eq. (1)", "kg/m^3"),
         "drag_coefficient": Key("float", _non_negative, "C_d in eq. (1)"),
-        "frontal_area_m2": Key("float", _non_negative, "A in eq. (1)"),
+        "frontal_area_m2": Key("float", _non_negative, "A in eq. (1)", "m^2"),
     },
     "lqr": {
-        "Q": Key("matrix", _finite, "state weight, 4x4 or its diagonal"),
-        "R": Key("matrix", _finite, "input weight, 3x3 or its diagonal"),
+        "Q": Key("matrix", _weights["Q"], "state weight on [phi, phidot, psi, psidot], 4x4 or its diagonal"),
+        "R": Key("matrix", _weights["R"], "input weight on [tau1, tau2, tau3], 3x3 or its diagonal"),
     },
     "pid": {
-        "kp": Key("float", _non_negative, "proportional gain, N*m per m/s"),
-        "ki": Key("float", _non_negative, "integral gain, N*m per m"),
-        "kd": Key("float", _non_negative, "derivative gain, N*m per m/s^2"),
-        "derivative_filter_radps": Key("float", _positive, "derivative filter pole N"),
+        "kp": Key("float", _non_negative, "proportional gain", "N*m/(m/s)"),
+        "ki": Key("float", _non_negative, "integral gain", "N*m/m"),
+        "kd": Key("float", _non_negative, "derivative gain", "N*m/(m/s^2)"),
+        "derivative_filter_radps": Key("float", _positive, "derivative filter pole N", "rad/s"),
         "derivative_on": Key("str", _one_of("measurement", "error"), "what is differentiated"),
-        "integrator_limit_Nm": Key("float", _positive, "integrator clamp"),
+        "integrator_limit_Nm": Key("float", _positive, "integrator clamp (at most control.torque_limit_Nm)", "N*m"),
     },
     "control": {
         "rate_hz": Key("float", _float_range(*RATE_RANGE_HZ, "the firmware's period is whole microseconds"),
-                       "control rate f_s"),
-        "torque_limit_Nm": Key("float", _positive, "per-wheel torque saturation"),
+                       "control rate f_s", "Hz"),
+        "torque_limit_Nm": Key("float", _positive, "per-wheel torque saturation", "N*m"),
     },
     "ranges": {
-        "angle_rad": Key("float", _positive, "design range of |phi|, |psi|"),
-        "rate_radps": Key("float", _positive, "design range of |phidot|, |psidot|"),
-        "wheel_speed_radps": Key("float", _positive, "design range of |omega_i|"),
-        "velocity_mps": Key("float", _positive, "design range of |V_d|"),
+        "angle_rad": Key("float", _positive, "design range of |phi|, |psi|", "rad"),
+        "rate_radps": Key("float", _positive, "design range of |phidot|, |psidot|", "rad/s"),
+        "wheel_speed_radps": Key("float", _positive, "design range of |omega_i|", "rad/s"),
+        "velocity_mps": Key("float", _positive, "design range of |V_d| (at most wheel_speed_radps * wheel_radius_m)",
+                            "m/s"),
     },
     "fixed_point": {
-        "signal_bits": Key("int", _int_range(8, 16), "word length of I/O signals"),
-        "coeff_bits": Key("int", _int_range(8, 32), "word length of coefficients"),
-        "accumulator_bits": Key("int", _int_range(32, 64), "word length of accumulators"),
+        "signal_bits": Key("int", _int_range(8, 16), "word length of I/O signals", "bit"),
+        "coeff_bits": Key("int", _int_range(8, 32), "word length of coefficients (at least signal_bits)", "bit"),
+        "accumulator_bits": Key("int", _int_range(32, 64), "word length of accumulators", "bit"),
         "rounding": Key("str", _one_of("nearest", "floor"), "rounding of every right shift"),
     },
     "firmware": {
-        "watchdog_periods": Key("int", _int_range(0, 1000), "control periods a watched stream may miss; SAFE in the next"),
-        "link_timeout_ms": Key("int", _int_range(1, 60000), "wall-clock silence before the host firmware goes SAFE"),
+        "watchdog_periods": Key("int", _int_range(0, 1000), "control periods a watched stream may miss; SAFE in the next",
+                                "control period"),
+        "link_timeout_ms": Key("int", _int_range(1, 60000), "wall-clock silence before the host firmware goes SAFE",
+                               "ms"),
     },
 }
 
@@ -318,3 +335,33 @@ def load(path: str | Path | None = None, preset: str | None = None) -> Config:
         return parse(text, str(p))
     name = preset or "paper"
     return parse(preset_text(name), f"preset {name}")
+
+
+def _doc_value(v: Any) -> str:
+    """A preset's value as docs/config.md shows it: a diagonal matrix by its diagonal."""
+    if isinstance(v, list):
+        n = len(v)
+        if all(v[i][j] == 0 for i in range(n) for j in range(n) if i != j):
+            return "diagonal [" + ", ".join(f"{v[i][i]:g}" for i in range(n)) + "]"
+        return "[" + ", ".join("[" + ", ".join(f"{x:g}" for x in row) + "]" for row in v) + "]"
+    if isinstance(v, str):
+        return f'"{v}"'
+    return f"{v:g}"
+
+
+def key_docs() -> list[KeyDoc]:
+    """Every key of :data:`SCHEMA` as docs/config.md lists it (``pipebot config-doc``).
+
+    A config file must give every key; the value shown beside "required" is the ``paper`` preset's,
+    which ``pipebot design`` uses without ``--config``.
+    """
+    paper = load(preset="paper")
+    kinds = {"float": "float", "int": "int", "str": "string"}
+    out = []
+    for section, keys in SCHEMA.items():
+        for name, key in keys.items():
+            n = MATRIX_SIZES.get(name)
+            kind = f"{n}x{n} or list of {n} float (the diagonal)" if key.kind == "matrix" else kinds[key.kind]
+            out.append(KeyDoc(f"{section}.{name}", kind, key.unit, f"required; paper: {_doc_value(paper[section][name])}",
+                              key.check.text, key.doc))
+    return out

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from designer.errors import UserError
+from designer.paths import DEFAULT_DESIGN
 
 SCHEMA_VERSION = 1
 
@@ -43,7 +44,7 @@ def load_design(path: str | Path) -> dict[str, Any]:
     try:
         doc = json.loads(p.read_text())
     except FileNotFoundError:
-        raise UserError(f"{p}: no design file; run `pipebot design` first (it writes build/design.json)") from None
+        raise UserError(f"{p}: no design file; run `pipebot design` first (it writes {DEFAULT_DESIGN})") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise UserError(f"{p}: not a readable design.json ({exc.__class__.__name__}); rerun `pipebot design`") from None
     if not isinstance(doc, dict) or doc.get("schema_version") != SCHEMA_VERSION:

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from designer.errors import UserError
+from designer.paths import DEFAULT_BUILD_DIR
 
 MAKE_TIMEOUT_S = 300.0
 CORTEX_M_TARGETS = ("cortex-m3", "cortex-m4")
@@ -52,7 +53,7 @@ def generated_hash(gen_dir: Path) -> str | None:
     return match.group(1) if match else None
 
 
-def build_firmware(doc: dict[str, Any], build_dir: str | Path = "build", cc: str = "gcc",
+def build_firmware(doc: dict[str, Any], build_dir: str | Path = DEFAULT_BUILD_DIR, cc: str = "gcc",
                    targets: tuple[str, ...] = ("host", "sil"), target: str = "host",
                    ctrl: str = "design") -> Artifacts:
     """Regenerate ``build_dir/generated`` if it is not from ``doc``, then run make.

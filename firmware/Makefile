@@ -1,6 +1,6 @@
 # pipebot firmware: out-of-tree build of the host program and the SIL library.
 #
-#   make BUILD=../build            host program and SIL library
+#   make BUILD=../build/pipebot    host program and SIL library (what `pipebot build` runs)
 #   make CC=clang CFLAGS="..."     any compiler; CFLAGS replaces the defaults
 #   make CTRL=generic              the application calls the generic step
 #
@@ -16,7 +16,8 @@
 # stale objects). The Cortex-M images count the instructions of whichever is
 # called.
 
-BUILD ?= ../build
+# pipebot's default build folder (designer/paths.py DEFAULT_BUILD_DIR), from this folder
+BUILD ?= ../build/pipebot
 GEN ?= $(BUILD)/generated
 # GNU make defines CC=cc by default; pipebot's default is gcc.
 ifeq ($(origin CC),default)
@@ -67,7 +68,7 @@ clean:
 
 # ---- cortex-m: the firmware on the robot's microcontroller ------------------
 #
-#   make cortex-m3 cortex-m4 BUILD=../build    $(CM_OUT)/pipebot-fw-cortex-mN.elf (+ .map)
+#   make cortex-m3 cortex-m4 BUILD=../build/pipebot    $(CM_OUT)/pipebot-fw-cortex-mN.elf (+ .map)
 #
 # Cortex-M3 (QEMU mps2-an385) and Cortex-M4 (mps2-an386, soft float: no FPU
 # code), with arm-none-eabi-gcc: the same core and codec sources as the host,
@@ -134,7 +135,7 @@ clean-cortex-m:
 
 # ---- cortex-m self-test: both control steps, bit-exact, on the target --------
 #
-#   make cortex-m3-selftest cortex-m4-selftest BUILD=../build
+#   make cortex-m3-selftest cortex-m4-selftest BUILD=../build/pipebot
 #       -> $(ST_OUT_cortex-mN)/pipebot-selftest-cortex-mN.elf (+ .map)
 #   make -s cortex-m3-flags | cortex-m4-flags
 #       -> the compile flags of the images above, one line
@@ -202,7 +203,7 @@ cortex-m-ldflags:
 
 # ---- fuzz: libFuzzer harnesses for every parser of bytes from outside --------
 #
-#   make fuzz BUILD=../build     -> $(FUZZ_OUT)/fuzz_HARNESS, one per harness:
+#   make fuzz BUILD=../build/pipebot  -> $(FUZZ_OUT)/fuzz_HARNESS, one per harness:
 #     deframer    the serial deframer, any stream in any chunks (codec/)
 #     app         the generated decoders and the application, state kept
 #                 across the messages of one input (core/, $(GEN)/pb_messages.c)

@@ -9,10 +9,11 @@ import argparse
 import sys
 
 from designer import __version__
-from pipebot.commands import build, can_hub, design, faults, generate, hil, presets, reproduce
+from pipebot.commands import (build, can_hub, config_doc, design, faults, generate, hil, presets, report, reproduce,
+                              scenarios, vcan)
 from designer.errors import UserError
 
-COMMANDS = (reproduce, faults, design, generate, build, hil, can_hub, presets)
+COMMANDS = (reproduce, faults, report, design, generate, build, hil, can_hub, vcan, presets, scenarios, config_doc)
 
 # The exit status of a user error.
 USAGE_ERROR = 2

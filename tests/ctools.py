@@ -308,6 +308,19 @@ def require_sanitizers(cc: str, workdir: Path) -> None:
     pytest.skip(probe.message())
 
 
+def require_or_skip(why: str) -> None:
+    """Skip the calling test, saying ``why`` (a tool is missing); in CI (:func:`in_ci`) fail instead.
+
+    .ci/run installs every tool the tests use, so in CI a missing one is a
+    broken install step, never a reason to run less.
+    """
+    import pytest
+
+    if in_ci():
+        pytest.fail(f"CI is set, so this must be here: {why}", pytrace=False)
+    pytest.skip(why)
+
+
 def sanitizers_work(cc: str, workdir: Path) -> bool:
     """Whether `cc` can build and run an ASan+UBSan program here (:func:`probe_sanitizers`)."""
     return probe_sanitizers(cc, workdir).ok

@@ -15,15 +15,15 @@ When the hub (or a socketcand daemon) goes away, the program exits with
 status 1 and one line on stderr (it does not reconnect: the harness owns
 both processes and must see the failure).
 
-SocketCAN: the lockstep test runs where ``socket(AF_CAN)`` works and the
-interface ``$PIPEBOT_VCAN`` (default vcan0) exists, and is skipped, saying
-why, elsewhere; where ``socket(AF_CAN)`` fails with errno 97 the program's
-one-line refusal is checked instead. Every wait has a deadline.
+SocketCAN: the lockstep test (marked ``socketcan``) runs where
+``socket(AF_CAN)`` works and the interface ``$PIPEBOT_VCAN`` (default vcan0)
+exists; elsewhere tests/test_vcan_box.py runs it inside the user-mode Linux
+box. Where ``socket(AF_CAN)`` fails with errno 97 the program's one-line
+refusal is checked too. Every wait has a deadline.
 """
 from __future__ import annotations
 
 import errno
-import os
 import random
 import re
 import signal
@@ -37,8 +37,8 @@ import pytest
 
 import ctools
 import hostfw
+from socketcan_env import VCAN, prebuilt_or_build
 from designer import bittrue, config
-from designer.design import make_design
 from hil.links.can_hub import CanHub
 from hil.links.wire_codec import Wire
 
@@ -69,6 +69,7 @@ HANDSHAKE_S = _header_ms("PB_SOCKETCAND_HANDSHAKE_MS")
 
 @pytest.fixture(scope="module")
 def design():
+    from designer.design import make_design  # here: control takes 10 s to import inside the vcan box
     return make_design(config.load(preset="paper"))
 
 
@@ -676,29 +677,24 @@ def _af_can_error() -> tuple[str | None, int | None]:
 
 
 AF_CAN_ERROR, AF_CAN_ERRNO = _af_can_error()
-VCAN = os.environ.get("PIPEBOT_VCAN", "vcan0")
 
 
-def _vcan_missing() -> str | None:
-    if AF_CAN_ERROR:
-        return AF_CAN_ERROR
-    try:
-        socket.if_nametoindex(VCAN)
-    except OSError:
-        return (f"no interface {VCAN} (sudo ip link add dev {VCAN} type vcan && sudo ip link set up {VCAN}; "
-                "or set PIPEBOT_VCAN)")
-    return None
+@pytest.fixture(scope="module")
+def socketcan_fw(tmp_path_factory):
+    """The plain build of the paper design: prebuilt on the host for the vcan box (tests/socketcan_env.py)."""
+    return prebuilt_or_build(tmp_path_factory.mktemp("host-can-socketcan"))
 
 
-@pytest.mark.skipif(_vcan_missing() is not None, reason=str(_vcan_missing()))
-def test_socketcan_300_lockstep_steps_give_the_torques_of_the_bittrue_model(built, design):
-    program, wire = built
-    prog = Program(program, "--can-socketcan", VCAN)
+@pytest.mark.socketcan
+def test_socketcan_300_lockstep_steps_give_the_torques_of_the_bittrue_model(socketcan_fw):
+    # Plain build only: ASan programs do not run inside the user-mode Linux box.
+    fw = socketcan_fw
+    prog = Program(fw.art.host_program, "--can-socketcan", VCAN)
     bus = None
     try:
         assert prog.announcement() == f"CAN socketcan {VCAN}"
         bus = can.Bus(interface="socketcan", channel=VCAN, receive_own_messages=False)
-        run_lockstep(Harness(BusLink(bus), wire), design, steps=300, seed=20240613)
+        run_lockstep(Harness(BusLink(bus), Wire(fw.art.generated / "pipebot.dbc")), fw, steps=300, seed=20240613)
         assert prog.stop() == 0 and prog.stderr() == ""
     finally:
         if bus is not None:

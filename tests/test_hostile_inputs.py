@@ -189,8 +189,12 @@ def test_safe_slug_keeps_safe_names_and_separates_cleaned_ones():
 
 def test_reproduce_names_its_run_folders_with_safe_slug():
     """hil/runners/reproduce.py builds run folders through the same function as pipebot hil."""
-    text = (Path(__file__).parents[1] / "hil" / "runners" / "reproduce.py").read_text()
-    assert "safe_slug(name)" in text and 'f"{name}-{transport}"' not in text
+    from hil.results.run_folder import safe_slug
+    from hil.runners.reproduce import run_folder_name
+
+    for name, transport in (("../../etc", "sil"), ("a/b", "can"), ("paper-1", "..")):
+        got = run_folder_name(name, transport)
+        assert got == f"{safe_slug(name)}-{safe_slug(transport)}" and "/" not in got and got != ".."
 
 
 class CountingProfile(tuple):

@@ -161,11 +161,12 @@ def test_ctrl_c_at_the_terminal_reaches_the_harness_not_the_firmware(built, tmp_
 
 
 # Where the firmware is killed: rows already on disk (0: as soon as it exists, during the handshake)
-KILL_AT = [0, 1, 2, 5, 10, 20, 50, 100, 150, 200, 300, 400, 500, 700, 1000, 1500, 2000, 2500, 3000, 4000]
+# (12 points: a bug that shows in 1 run of 3 passes all of them with probability (2/3)^12 < 1 %)
+KILL_AT = [0, 1, 2, 5, 20, 100, 200, 500, 1000, 2000, 3000, 4000]
 
 
 def test_killing_the_firmware_anywhere_is_one_line_exit_2_and_a_complete_folder(built, tmp_path):
-    """20 runs, the firmware SIGKILLed at a different point of each (the bug showed 1 run in 3).
+    """12 runs, the firmware SIGKILLed at a different point of each (the bug showed 1 run in 3).
 
     On a loaded machine the link can also break by itself first (a pty write that times out while the
     firmware is starved): that run must keep the same contract, and is counted.

@@ -98,8 +98,8 @@ void pb_ctrl_step_q(pb_ctrl_q_t *S, const int16_t x[PB_STATES], const int16_t om
 
 /**
  * One control step specialised to the built-in design (generated: `pipebot
- * generate` renders it into build/generated/pb_ctrl_step_design.c from
- * templates/pb_ctrl_step_design.c.j2).
+ * generate` renders it into build/pipebot/generated/pb_ctrl_step_design.c
+ * from templates/pb_ctrl_step_design.c.j2).
  *
  * The same arithmetic, bit for bit, as pb_ctrl_step_q() with the
  * coefficients of pb_design.h (PB_CTRL_COEFFS_INIT), on the same instance

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from designer.errors import UserError
+from designer.keydoc import KeyDoc
 
 LINK_KINDS = ("drop", "delay", "duplicate", "reorder", "cut", "serial_ber", "can_corrupt", "payload_error")
 SENSOR_KINDS = ("silent", "stuck", "bias", "noise", "beyond_range")
@@ -72,6 +73,49 @@ MAX_ABS_VALUE = 1e3
 MAX_HOLD_PERIODS = 100_000
 DEFAULT_HOLD_PERIODS = 2
 """Periods a motor driver keeps its last command when none comes (its command timeout), then zero torque."""
+
+
+def _takers(key: str) -> str:
+    """Which kinds take ``key``, for docs/config.md."""
+    if key == "kind":
+        return "the keys below say which kinds take them"
+    if key in _COMMON:
+        return "every kind" if not key.startswith("end_") else "every kind but " + ", ".join(_NO_END)
+    return ", ".join(k for k in KINDS if key in KEYS[k])
+
+
+_FAULT_KEYS: tuple[tuple[str, str, str, str, str, str], ...] = (
+    # key, type, unit, default, range, meaning
+    ("kind", "string", "", "required", " or ".join(f'"{k}"' for k in KINDS), "what the fault does (docs/faults.md)"),
+    ("start_s", "float", "s", "0", f"0 to {MAX_TIME_S:.0f}, before duration_s", "first step, by time"),
+    ("end_s", "float", "s", "the end of the run", f"after start_s, at most {MAX_TIME_S:.0f}", "end (exclusive), by time"),
+    ("start_step", "int", "control period", "0", f"0 to {MAX_STEP}", "first step, by number (not with start_s/end_s)"),
+    ("end_step", "int", "control period", "the end of the run", f"after start_step, at most {MAX_STEP}",
+     "end (exclusive), by number"),
+    ("seed", "int", "", "0", "0 to 2^63 - 1", "every random decision comes from it, per step and frame"),
+    ("messages", "list of string", "", "every message of its direction", f"1 to {MAX_MESSAGES} message names",
+     "the messages a link fault acts on"),
+    ("direction", "string", "", '"to_firmware"', " or ".join(f'"{d}"' for d in DIRECTIONS), "which way it acts"),
+    ("probability", "float", "", "1", "0 to 1", "chance per frame"),
+    ("periods", "int", "control period", "0 (restart: required)", f"0 to {MAX_PERIODS} (restart: 1 to {MAX_PERIODS})",
+     "delay: fixed delay; restart: periods down"),
+    ("extra_periods", "int", "control period", "0", f"0 to {MAX_PERIODS}", "delay: random extra delay, up to it"),
+    ("ber", "float", "", "required", f"> 0, at most {MAX_BER:g}", "bit error rate"),
+    ("sensor", "string", "", "required", " or ".join(f'"{s}"' for s in SENSORS),
+     "the sensor stream"),
+    ("signals", "list of string", "", "every signal of the sensor", "signals of the sensor (beyond_range: PHI, PSI)",
+     "the signals it acts on"),
+    ("value", "float", "the signal's SI unit", "0", f"-{MAX_ABS_VALUE:g} to {MAX_ABS_VALUE:g}", "the bias step"),
+    ("std", "float", "the signal's SI unit", "required", f"0 to {MAX_ABS_VALUE:g}", "standard deviation of the burst"),
+    ("angle_deg", "float", "deg", "1.5 x the design's ranges.angle_rad", "-360 to 360", "the tilt read"),
+)
+KEY_DOCS: tuple[KeyDoc, ...] = (
+    *(KeyDoc(f"faults[].{key}", kind, unit, default, rng, f"{doc}; {_takers(key)}")
+      for key, kind, unit, default, rng, doc in _FAULT_KEYS),
+    KeyDoc("actuators.hold_periods", "int", "control period", str(DEFAULT_HOLD_PERIODS), f"0 to {MAX_HOLD_PERIODS}",
+           "a step with no answer keeps the last command this long, then zero torque"),
+)
+"""Every key of ``[[faults]]`` (at most MAX_FAULTS of them) and ``[actuators]``, as docs/config.md lists them."""
 
 
 class FaultSpecError(UserError, ValueError):

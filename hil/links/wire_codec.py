@@ -85,6 +85,7 @@ class Wire:
             raise UserError(f"{dbc_path}: cannot load the CAN database ({exc.__class__.__name__})") from None
         self.by_name: dict[str, MessageCodec] = {}
         self.by_id: dict[int, MessageCodec] = {}
+        self.firmware_ids: frozenset[int] = frozenset(m.frame_id for m in self.db.messages if "FIRMWARE" in m.senders)
         for m in self.db.messages:
             codec = self._codec(m)
             self.by_name[m.name] = codec
@@ -115,6 +116,19 @@ class Wire:
         """``(name, raw values)``, or None for an id not in the database."""
         c = self.by_id.get(can_id)
         return None if c is None else (c.name, c.decode(data))
+
+    def decode_answer(self, can_id: int, data: bytes) -> tuple[str, dict[str, int]] | None:
+        """``(name, raw values)`` of a message the firmware sends, else None.
+
+        On a shared bus (SocketCAN) the harness also receives what other nodes
+        send: a frame with one of the harness's own ids, an unknown id, or a
+        firmware id with the wrong length is not an answer (the caller counts
+        it as foreign), never an exception.
+        """
+        c = self.by_id.get(can_id)
+        if c is None or can_id not in self.firmware_ids or len(data) != c.dlc:
+            return None
+        return c.name, c.decode(data)
 
     def scale(self, message: str, signal: str) -> float:
         """Physical units per raw LSB of a signal."""

@@ -11,14 +11,21 @@ numeric columns stay, as packed doubles, for :meth:`Recorder.arrays`.
 - ``trajectories.csv``: one row per control step, SI units, the firmware's
   state and its reason (from the last STATUS);
 - ``can.log`` (candump) and ``can.asc`` (Vector ASCII), written with
-  python-can's own writers, time-stamped with the simulated time in
-  lockstep, so any CAN tool opens them;
+  python-can's own writers, so any CAN tool opens them. Their timestamps
+  are wall-clock: the run's start (Unix seconds, whole milliseconds) plus
+  the run's own time (simulated in lockstep), which ``trajectories.csv``
+  keeps as ``t_s`` from 0. Tools expect a log that starts at a date:
+  can-utils' ``log2asc`` (2020.11, Debian 12) takes a frame whose seconds
+  are 0 for the first one and repeats its header before each frame of a
+  log's first second (issue 10); an ASC file's ``date`` is the run's start;
 - ``metrics.json`` and ``junit.xml``: see :mod:`hil.results.report`.
 """
 from __future__ import annotations
 
 import array
 import csv
+import time
+from datetime import datetime
 from pathlib import Path
 from typing import Sequence
 
@@ -36,6 +43,20 @@ FLUSH_EVERY_ROWS = 100
 """Rows between flushes to the kernel: the most a SIGKILL of the harness can lose (0.1 s at 1 kHz)."""
 
 
+class _RunASCWriter(can.io.ASCWriter):
+    """python-can's ASC writer, its header dated with the run's start instead of the moment it opened."""
+
+    def __init__(self, file: Path, start: datetime, channel: int = 1) -> None:
+        self._start = start  # before super().__init__, which writes the header
+        super().__init__(file, channel=channel)
+
+    def _format_header_datetime(self, dt: datetime) -> str:
+        # the ``date`` line (what readers take the start from); ``Begin Triggerblock`` has it too. A
+        # python-can without this hook dates the file when it opened, a few ms off: the tests would say so
+        # (tests/test_can_log_tools.py)
+        return super()._format_header_datetime(self._start)
+
+
 class Recorder:
     """Streams one run's trajectory and wire traffic into its folder.
 
@@ -45,12 +66,19 @@ class Recorder:
         The run folder (created).
     channel : str
         Channel name written into the CAN logs.
+    start_unix_s : float, optional
+        The run's start, Unix seconds (default: now), rounded to whole
+        milliseconds (the resolution of an ASC file's date, so that both logs
+        give every frame the same absolute time). A message at run time ``t``
+        is logged at ``start_unix_s + t``.
     """
 
-    def __init__(self, folder: str | Path, channel: str = "vcan0") -> None:
+    def __init__(self, folder: str | Path, channel: str = "vcan0", start_unix_s: float | None = None) -> None:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.channel = channel
+        # integer microseconds: start + t then prints (candump's %f) as exactly round(t * 1e6) after the start
+        self._start_us = 1000 * round((time.time() if start_unix_s is None else start_unix_s) * 1e3)
         self._data = array.array("d")  # the numeric columns, row after row (one extend per row)
         self._pending: list[tuple[float, int, bytes, bool]] = []  # messages since the last row
         self._since_flush = 0
@@ -59,8 +87,15 @@ class Recorder:
         self._csv = csv.writer(self._csv_file)
         self._csv.writerow(COLUMNS)
         self._writers = [can.io.CanutilsLogWriter(self.folder / "can.log", channel=self.channel),
-                         can.io.ASCWriter(self.folder / "can.asc", channel=1)]
+                         _RunASCWriter(self.folder / "can.asc", datetime.fromtimestamp(self.start_unix_s))]
+        # the ASC file's times count from its first event: make that the run's start, not the first frame
+        self._writers[1].log_event("pipebot run start", self.start_unix_s)
         self._csv_file.flush()
+
+    @property
+    def start_unix_s(self) -> float:
+        """The run's start, Unix seconds (whole milliseconds): the CAN logs' time of run time 0."""
+        return self._start_us / 1e6
 
     @property
     def steps(self) -> int:
@@ -91,7 +126,8 @@ class Recorder:
 
     def _write_messages(self) -> None:
         for t, can_id, data, tx in self._pending:
-            msg = can.Message(timestamp=t, arbitration_id=can_id, data=data, is_extended_id=False,
+            stamp = (self._start_us + round(t * 1e6)) / 1e6
+            msg = can.Message(timestamp=stamp, arbitration_id=can_id, data=data, is_extended_id=False,
                               is_rx=not tx, channel=self.channel)
             for w in self._writers:
                 w.on_message_received(msg)

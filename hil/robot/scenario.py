@@ -77,6 +77,7 @@ import numpy as np
 
 from designer.config import MAX_FLOW_MPS
 from designer.errors import UserError, shown
+from designer.keydoc import KeyDoc
 from designer.tomlfile import parse_validated, read_text
 from designer.model import RobotParams
 from hil.results.metrics import CHECK_METRICS, COMPARISONS, Check, MetricOptions
@@ -175,6 +176,71 @@ class Scenario:
         return n
 
 
+# --- the keys, as docs/config.md lists them (`pipebot config-doc`) ------------
+
+def _d(x: float) -> str:
+    return f"{x:g}"
+
+
+_IMU, _ENC, _MET = ImuSettings(), EncoderSettings(), MetricOptions()
+_SIGNAL_UNITS = "rad, rad/s, rad, rad/s"
+_LATENCY = f"0 to {MAX_LATENCY_PERIODS}"
+KEY_DOCS: tuple[KeyDoc, ...] = (
+    KeyDoc("name", "string", "", "required", f"1 to {MAX_NAME_CHARS} printable characters", "shown in every line"),
+    KeyDoc("description", "string", "", '""', f"at most {MAX_TEXT_CHARS} characters",
+           "one line: `pipebot scenarios` lists it"),
+    KeyDoc("duration_s", "float", "s", "required",
+           f"> 0, at most {_d(MAX_DURATION_S)}; {MIN_STEPS} to {MAX_STEPS} control periods", "simulated time"),
+    KeyDoc("flow_velocity_mps", "float", "m/s", "the design's pipe.flow_velocity_mps",
+           f"-{_d(MAX_FLOW_MPS)} to {_d(MAX_FLOW_MPS)}", "flow velocity V_f, overriding the design's"),
+    KeyDoc("setpoint.profile", "list of [t_s, v_mps]", "s, m/s", "required",
+           f"first t_s = 0, increasing, below duration_s; at most {MAX_STEPS} steps",
+           "velocity set-point V_d: each step held until the next"),
+    *(KeyDoc(f"initial.{f.name}", "float", "deg" if f.name.endswith("_deg") else
+             "rad/s" if f.name.endswith("_radps") else "m/s", _d(f.default),
+             f"-{_d(INITIAL_BOUNDS[f.name])} to {_d(INITIAL_BOUNDS[f.name])}", f"initial {f.name.rsplit('_', 1)[0]}")
+      for f in fields(InitialState)),
+    KeyDoc("sensors.seed", "int", "", "0", "0 to 2^64 - 1", "seed of the sensors' noise generators"),
+    KeyDoc("sensors.imu.noise_std", "list of 4 float", _SIGNAL_UNITS, str(list(_IMU.noise_std)),
+           f"0 to {_d(MAX_SENSOR_ERROR)}", "std of the Gaussian noise on [phi, phidot, psi, psidot]"),
+    KeyDoc("sensors.imu.bias", "list of 4 float", _SIGNAL_UNITS, str(list(_IMU.bias)),
+           f"-{_d(MAX_SENSOR_ERROR)} to {_d(MAX_SENSOR_ERROR)}", "offset on [phi, phidot, psi, psidot]"),
+    KeyDoc("sensors.imu.latency_periods", "int", "control period", str(_IMU.latency_periods), _LATENCY,
+           "delay of every IMU reading"),
+    KeyDoc("sensors.encoders.counts_per_rev", "int", "count/rev", str(_ENC.counts_per_rev),
+           f"0 to {MAX_COUNTS_PER_REV}", "encoder resolution; 0: ideal, the speed of eq. (16)"),
+    KeyDoc("sensors.encoders.noise_std_radps", "float", "rad/s", _d(_ENC.noise_std_radps),
+           f"0 to {_d(MAX_SENSOR_ERROR)}", "std of the Gaussian noise on each wheel speed"),
+    KeyDoc("sensors.encoders.bias_radps", "float", "rad/s", _d(_ENC.bias_radps),
+           f"-{_d(MAX_SENSOR_ERROR)} to {_d(MAX_SENSOR_ERROR)}", "offset on each wheel speed"),
+    KeyDoc("sensors.encoders.latency_periods", "int", "control period", str(_ENC.latency_periods), _LATENCY,
+           "delay of every wheel-speed reading"),
+    KeyDoc("metrics.v_band_pct", "float", "%", _d(_MET.v_band_pct), "> 0", "velocity band, % of the step"),
+    KeyDoc("metrics.angle_tol_deg", "float", "deg", _d(_MET.angle_tol_deg), "> 0", "angle settling tolerance"),
+    KeyDoc("metrics.after_s", "float", "s", _d(_MET.after_s), ">= 0", "start of the `*_max_after_deg` metrics"),
+    KeyDoc("metrics.torque_band_Nm", "float", "N*m", _d(_MET.torque_band_Nm), "> 0", "torque convergence band"),
+    KeyDoc("metrics.final_fraction", "float", "", _d(_MET.final_fraction), "> 0, at most 1",
+           "final part of the run, for the final means"),
+    KeyDoc("checks[].name", "string", "", "required", f"printable, 1 to {MAX_TEXT_CHARS} characters, unique",
+           f"one check (at most {MAX_CHECKS})"),
+    KeyDoc("checks[].metric", "string", "", "required", "a metric of hil/results/metrics.py (METRICS, FAULT_METRICS)",
+           "what is checked"),
+    KeyDoc("checks[].compare", "string", "", "required", " or ".join(f'"{c}"' for c in COMPARISONS),
+           "how the metric is compared"),
+    KeyDoc("checks[].threshold", "float, or [low, high] for between", "the metric's", "required", "finite; low <= high",
+           "what the metric is compared with"),
+    KeyDoc("checks[].claim", "string", "", '""', f"at most {MAX_TEXT_CHARS} characters", "the claim it stands for"),
+)
+"""Every key of a scenario outside ``[[faults]]`` and ``[actuators]`` (those: :data:`hil.faults.spec.KEY_DOCS`)."""
+
+
+def _keys_in(table: str) -> list[str]:
+    """The keys :data:`KEY_DOCS` gives table ``table`` ("" for the top level, "checks[]" for a check)."""
+    prefix = f"{table}." if table else ""
+    names = [k.key[len(prefix):].split(".")[0].removesuffix("[]") for k in KEY_DOCS if k.key.startswith(prefix)]
+    return list(dict.fromkeys(names))
+
+
 # --- loading ---------------------------------------------------------------
 
 def builtin_names() -> list[str]:
@@ -183,6 +249,14 @@ def builtin_names() -> list[str]:
     if not folder.is_dir():  # an install without the package data
         return []
     return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def builtin_text(name: str) -> str:
+    """The TOML text of built-in scenario ``name`` (a start for one's own: ``pipebot scenarios NAME > my.toml``)."""
+    if name not in builtin_names():
+        raise ScenarioError(f"scenario {shown(name)} does not exist{_suggest(name, builtin_names())}; "
+                            f"choose one of: {', '.join(builtin_names())}")
+    return importlib.resources.files(PACKAGE).joinpath(FOLDER, f"{name}.toml").read_text()
 
 
 def load(name_or_path: str | Path) -> Scenario:
@@ -211,8 +285,7 @@ def parse(text: str, source: str) -> Scenario:
 
 def validate(raw: dict[str, Any], source: str = "") -> Scenario:
     """Check a parsed scenario; raise :class:`ScenarioError` naming the first bad key."""
-    _known("", raw, ("name", "description", "duration_s", "flow_velocity_mps", "setpoint",
-                     "initial", "sensors", "metrics", "checks", "faults", "actuators"))
+    _known("", raw, [*_keys_in(""), "faults", "actuators"])
     name = _name(_required("name", raw))
     duration = _number("duration_s", _required("duration_s", raw))
     if not 0 < duration <= MAX_DURATION_S:
@@ -222,9 +295,9 @@ def validate(raw: dict[str, Any], source: str = "") -> Scenario:
         raise ScenarioError(f"flow_velocity_mps: must be within +-{MAX_FLOW_MPS:g} m/s (water mains run at "
                             f"1-3 m/s), got {flow!r}")
     setpoint = _table("setpoint", _required("setpoint", raw))
-    _known("setpoint", setpoint, ("profile",))
+    _known("setpoint", setpoint, _keys_in("setpoint"))
     initial = _table("initial", raw.get("initial", {}))
-    _known("initial", initial, [f.name for f in fields(InitialState)])
+    _known("initial", initial, _keys_in("initial"))
     return Scenario(
         name=name,
         duration_s=duration,
@@ -272,11 +345,11 @@ def _profile(value: Any, duration: float) -> tuple[tuple[float, float], ...]:
 
 
 def _sensors(raw: dict[str, Any]) -> SensorSettings:
-    _known("sensors", raw, ("seed", "imu", "encoders"))
+    _known("sensors", raw, _keys_in("sensors"))
     imu = _table("sensors.imu", raw.get("imu", {}))
-    _known("sensors.imu", imu, ("noise_std", "bias", "latency_periods"))
+    _known("sensors.imu", imu, _keys_in("sensors.imu"))
     enc = _table("sensors.encoders", raw.get("encoders", {}))
-    _known("sensors.encoders", enc, ("counts_per_rev", "noise_std_radps", "bias_radps", "latency_periods"))
+    _known("sensors.encoders", enc, _keys_in("sensors.encoders"))
     noise = _numbers("sensors.imu.noise_std", imu.get("noise_std", [0.0] * 4), 4, MAX_SENSOR_ERROR)
     if min(noise) < 0:
         raise ScenarioError(f"sensors.imu.noise_std: must be >= 0, got {list(noise)!r}")
@@ -299,8 +372,7 @@ def _sensors(raw: dict[str, Any]) -> SensorSettings:
 
 
 def _metric_options(raw: dict[str, Any]) -> MetricOptions:
-    names = [f.name for f in fields(MetricOptions)]
-    _known("metrics", raw, names)
+    _known("metrics", raw, _keys_in("metrics"))
     values = {k: _number(f"metrics.{k}", v) for k, v in raw.items()}
     for k, v in values.items():
         if v < 0 or (v == 0 and k != "after_s") or (k == "final_fraction" and v > 1):
@@ -318,7 +390,7 @@ def _checks(value: Any) -> tuple[Check, ...]:
     for k, raw in enumerate(value):
         at = f"checks[{k}]"
         c = _table(at, raw)
-        _known(at, c, ("name", "metric", "compare", "threshold", "claim"))
+        _known(at, c, _keys_in("checks[]"))
         name = _text(f"{at}.name", _required(f"{at}.name", c, "name"), printable=True)
         if any(prev.name == name for prev in out):
             raise ScenarioError(f"{at}.name: duplicate check name {name!r}")

@@ -25,7 +25,9 @@ from designer.fileio import write_atomic
 from designer.wire import REASONS
 from hil.faults.doc import EXPLAINED
 from hil.robot import scenario as scenarios
-from hil.runners.reproduce import RunPool, _arrays, default_jobs, prepare
+from hil.results.report import md_row
+from hil.runners.reproduce import (RunPool, _arrays, clear_stale_runs, default_jobs, prepare, run_folder_name,
+                                   write_combined_junit)
 from hil.runners.session import RunResult
 
 OWN_FAULTS = {"serial_ber": ("serial", "pil"), "can_corrupt": ("can",)}
@@ -100,6 +102,7 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", progress: Callabl
     progress(f"watchdog {design.doc['inputs']['config']['firmware']['watchdog_periods']} period(s)")
     names = names or fault_scenarios()
     order = [(n, t) for n in names for t in transports]
+    clear_stale_runs(out / "runs", fault_scenarios(), order, progress)
     results: dict[tuple[str, str], RunResult] = {}
     with RunPool(jobs or default_jobs(), design.doc, art, out / "runs", False) as pool:
         for key in sorted(order, key=lambda k: -_COST.get(k[1], 0)):
@@ -133,9 +136,14 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", progress: Callabl
         rows.append(row)
     table = {"design_hash": design.hash, "transports": transports, "rows": rows, "notes": notes,
              "watchdog_periods": design.doc["inputs"]["config"]["firmware"]["watchdog_periods"],
+             "measured_columns": list(MEASURED), "runs": [run_folder_name(*k) for k in order],
              "all_hold": all(v.startswith("ok") for r in rows for v in r["verdict"].values())}
     (out / "faults.json").write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
     write_atomic(out / "faults.md", markdown(table))
+    write_combined_junit(out / "junit.xml", "pipebot faults", design.hash, [(k, results[k]) for k in order])
+    from hil.results.html_report import write_report  # Jinja2: imported by the commands that write a report
+
+    write_report(out, design.doc)
     return table
 
 
@@ -159,8 +167,7 @@ def table_lines(table: dict[str, Any], sep: str = "  ", markdown_table: bool = F
                      *(r["verdict"][t] for t in ts),
                      "-" if same is None else ("bit-identical" if same else "DIFFER")])
     if markdown_table:
-        return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + \
-               ["| " + " | ".join(x.replace("|", "/") for x in row) + " |" for row in body]
+        return [md_row(head), "|" + "---|" * len(head)] + [md_row(row) for row in body]
     widths = [max(len(str(x)) for x in col) for col in zip(head, *body)]
     return [sep.join(str(x).ljust(w) for x, w in zip(line, widths)).rstrip()
             for line in [head, ["-" * w for w in widths], *body]]

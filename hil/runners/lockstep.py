@@ -70,6 +70,7 @@ class RunOutcome:
     error: str | None = None
     missed_steps: int = 0       # steps with no answer to step k (the wheels held, then zero: Hold)
     late_answers: int = 0       # TORQUEs answering another step than the one awaited: booked, not acted on
+    foreign_frames: int = 0     # received frames that are no answer of the firmware (another node on a shared bus)
     fault_metrics: dict[str, float | None] = field(default_factory=dict)  # hil/faults/checks.py
 
     def note(self, name: str, raw: dict[str, int]) -> None:
@@ -115,7 +116,7 @@ def handshake(link: Link, wire: Wire, doc: dict[str, Any], v_ref_raw: int, allow
             if got is None:
                 continue
             recorder.message(*got, tx=False, t=0.0)
-            decoded = wire.decode(*got)
+            decoded = wire.decode_answer(*got)
             if decoded and decoded[0] == "STATUS":
                 status = decoded[1]
                 want = short_hash(doc["design_hash"])
@@ -239,8 +240,9 @@ def _steps(scenario: Scenario, wire: Wire, plant: Plant, sensors: Sensors, port:
         got, expected = port.exchange(k, t, msgs)
         torque = None
         for can_id, data in got:
-            decoded = wire.decode(can_id, data)
+            decoded = wire.decode_answer(can_id, data)
             if decoded is None:
+                out.foreign_frames += 1
                 continue
             name, raw = decoded
             if name == "TORQUE":

@@ -116,8 +116,9 @@ def run_realtime(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
         TORQUE after them arrives (then it is emptied): that is one latency.
         """
         recorder.message(*got, tx=False, t=t)
-        decoded = wire.decode(*got)
+        decoded = wire.decode_answer(*got)
         if decoded is None:
+            out.foreign_frames += 1
             return tau
         name, raw = decoded
         if name == "TORQUE":

@@ -17,12 +17,13 @@ import json
 import multiprocessing
 import os
 import sys
+import threading
 import tomllib
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -33,11 +34,12 @@ from designer.design_file import canonical_json
 from designer.errors import UserError
 from designer.fileio import write_atomic
 from designer.firmware_build import Artifacts, build_firmware
-from hil.runners import float_model, interrupt
+from hil.runners import float_model, interrupt, socketcan_runs
 from hil.robot import scenario as scenarios
 from hil.results.metrics import Trajectory, compute, evaluate
 from hil.results.recorder import NUMERIC_COLUMNS
 from hil.results.plots import PLOT_CHOICES, fig4, start_method
+from hil.results.report import SuiteRun, md_row, write_junit_suites
 from hil.results.run_folder import safe_slug
 from hil.runners.session import RunResult, TransportOptions, run
 
@@ -48,7 +50,7 @@ DEFAULT_PLOTS = "summary"
 RUN_TIMEOUT_S = 600.0
 """The longest wait for the next of the runs to finish (each run bounds its own waits far below this)."""
 # Relative cost of a run by transport, to start the longest first (2,000 steps: pil ~3 s, can ~1.2 s, ...).
-_COST = {"pil": 4, "can": 3, "serial": 2, "sil": 1}
+_COST = {"pil": 4, "can": 3, "serial": 2, "sil": 1, "socketcan": 0}
 
 
 @dataclass
@@ -125,6 +127,14 @@ def prepare(out: Path, transports: list[str], cc: str, progress: Callable[[str],
     if missing:
         transports = [t for t in transports if t != "pil"]
         notes.append(f"pil column left out: {missing}")
+    if socketcan_runs.TRANSPORT in transports:
+        how, why = socketcan_runs.way()
+        if how is None:
+            transports = [t for t in transports if t != socketcan_runs.TRANSPORT]
+            notes.append(f"socketcan column left out: {why}")
+            progress(notes[-1])
+        else:
+            progress(f"socketcan column: {why}")
     # three make runs at once, each waiting on its compiler: the host program and the SIL library are one
     # compiler call each into fw-CC/ (firmware/Makefile: no object shared between them), the image its own folder
     with ThreadPoolExecutor(3) as ex:
@@ -179,13 +189,14 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", plots: str = DEFA
     errors: dict[str, str] = {}
     order = [(name, t) for name in PAPER_SCENARIOS for t in transports]
     ref = transports[0] if transports else None
+    clear_stale_runs(out / "runs", PAPER_SCENARIOS, order, progress)
 
     def draw_summary() -> None:
         ref_arrays = {n: _arrays(pool.result((n, ref)).folder) for n in PAPER_SCENARIOS} if ref else {}
         series = [(f"iteration {n[-1]} ({ref})", a) for n, a in ref_arrays.items()]
         series += [(f"iteration {n[-1]} (float)", float_arrays[n]) for n in PAPER_SCENARIOS]
         fig4(series, ref_arrays.get("paper-3", float_arrays["paper-3"]), out / "fig4.png",
-             "pipebot reproduce: Fig. 4 (torques: iteration 3)")
+             "pipebot reproduce: Fig. 4 (torques: iteration 3)", summary_checks())
 
     def finished(name: str, t: str, r: RunResult) -> None:
         runs.setdefault(name, {})[t] = r
@@ -197,10 +208,11 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", plots: str = DEFA
                  f"{sum(c.passed for c in r.checks)}/{len(r.checks)} checks pass"
                  + (f", ERROR {r.outcome.error}" if r.outcome.error else ""))
 
-    with RunPool(jobs or default_jobs(), design.doc, art, out / "runs", plots == "all") as pool:
+    with RunPool(jobs or default_jobs(), design.doc, art, out / "runs", plots == "all", cc) as pool:
         # the summary figure's runs first, then the longest (pil) first, so that the cores finish together
         for key in sorted(order, key=lambda k: (k[1] != ref, -_COST.get(k[1], 0))):
             pool.submit(*key)
+        pool.start()
         shown, drawn = 0, plots == "none"
         if plots == "none":  # out/ holds this reproduction's results only
             (out / "fig4.png").unlink(missing_ok=True)
@@ -238,12 +250,78 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", plots: str = DEFA
         rows.append(_instructions_row(instructions, columns))
     bitexact = _bit_identical(runs, transports)
     table = {"design_hash": design.hash, "columns": columns, "errors": errors, "bit_identical": bitexact,
-             "notes": notes, "instructions_per_step": instructions,
+             "notes": notes, "instructions_per_step": instructions, "runs": [run_folder_name(*k) for k in order],
              "rows": [{"claim": r.claim, "paper": r.paper, "measured": r.measured, "passed": r.passed,
                        "verdict": r.verdict} for r in rows]}
     (out / "reproduction.json").write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
     write_atomic(out / "reproduction.md", markdown(table, design, plots != "none"))
+    write_combined_junit(out / "junit.xml", "pipebot reproduce", design.hash,
+                         [(k, runs[k[0]][k[1]]) for k in order if k[1] in runs.get(k[0], {})])
+    from hil.results.html_report import write_report  # Jinja2: imported by the commands that write a report
+
+    write_report(out, design.doc)
     return table
+
+
+def run_folder_name(scenario: str, transport: str) -> str:
+    """The folder under ``runs/`` of one run of ``reproduce`` or ``faults``: ``<scenario>-<transport>``."""
+    return f"{safe_slug(scenario)}-{safe_slug(transport)}"
+
+
+RUN_FILES = ("metrics.json", "junit.xml", "trajectories.csv")
+"""A folder holding one of these is a run folder (hil/runners/session.py writes all three)."""
+
+
+def clear_stale_runs(runs_dir: Path, scenarios_owned: Sequence[str], keep: Sequence[tuple[str, str]],
+                     progress: Callable[[str], None]) -> list[str]:
+    """Remove the run folders an earlier call left that this one will not write again; say which, in one line.
+
+    Only folders this command recognises as its own are removed: named
+    :func:`run_folder_name` of one of ``scenarios_owned`` and a known transport
+    (:data:`hil.runners.session.TRANSPORTS`), and holding a run's files
+    (:data:`RUN_FILES`). Anything else under ``runs/`` is left as it is, and
+    said so in one line. Returns the names removed.
+    """
+    import shutil
+
+    from hil.runners.session import TRANSPORTS
+
+    transports = (*TRANSPORTS, socketcan_runs.TRANSPORT)
+    if not runs_dir.is_dir():
+        return []
+    owned = {run_folder_name(n, t) for n in scenarios_owned for t in transports}
+    wanted = {run_folder_name(*k) for k in keep}
+    removed, foreign = [], []
+    for p in sorted(runs_dir.iterdir()):
+        if p.name in wanted:
+            continue
+        if p.name in owned and p.is_dir() and not p.is_symlink() and any((p / f).is_file() for f in RUN_FILES):
+            shutil.rmtree(p)
+            removed.append(p.name)
+        else:
+            foreign.append(p.name)
+    if removed:
+        progress(f"removed {len(removed)} run folder(s) of an earlier call from {_shown(runs_dir)}/: "
+                 + ", ".join(removed))
+    if foreign:
+        progress(f"left {len(foreign)} entr{'y' if len(foreign) == 1 else 'ies'} in {_shown(runs_dir)}/ that are "
+                 "not this command's runs: " + ", ".join(foreign))
+    return removed
+
+
+def write_combined_junit(path: Path, name: str, design_hash: str,
+                         runs: Sequence[tuple[tuple[str, str], RunResult]]) -> Path:
+    """``path``: one ``<testsuites>``, a ``<testsuite>`` per run (scenario x transport), in the table's order."""
+    return write_junit_suites(path, name, [
+        SuiteRun(f"{scenario}.{t}", r.checks, r.outcome.error, r.outcome.wall_s, r.not_valid,
+                 {"scenario": scenario, "transport": t, "design_hash": design_hash, "run_folder": r.folder.name})
+        for (scenario, t), r in runs])
+
+
+def summary_checks() -> list:
+    """The checks of paper-1..3, which the summary figure draws (each threshold once: hil/results/plots.py);
+    the torque checks are iteration 3's, whose torques panel (d) shows."""
+    return [c for name in PAPER_SCENARIOS for c in scenarios.load(name).checks]
 
 
 def default_jobs() -> int:
@@ -270,11 +348,15 @@ class RunPool:
     what has (every run bounds its own waits).
     """
 
-    def __init__(self, jobs: int, doc: dict[str, Any], art: Artifacts, runs_dir: Path, plot: bool) -> None:
-        self.jobs, self.doc, self.art, self.runs_dir, self.plot = jobs, doc, art, runs_dir, plot
+    def __init__(self, jobs: int, doc: dict[str, Any], art: Artifacts, runs_dir: Path, plot: bool,
+                 cc: str = "gcc") -> None:
+        self.jobs, self.doc, self.art, self.runs_dir, self.plot, self.cc = jobs, doc, art, runs_dir, plot, cc
         self._pool: ProcessPoolExecutor | None = None
         self._futures: dict[tuple[str, str], Future] = {}
         self._queue: list[tuple[str, str]] = []  # jobs == 1: what is left to run here, in order
+        self._socketcan: list[str] = []          # socketcan runs: one batch (one vcan box), started by start()
+        self._socketcan_thread: threading.Thread | None = None
+        self.design_json = art.generated.parent / "design.json"
 
     def __enter__(self) -> RunPool:
         if self.jobs > 1:
@@ -287,16 +369,42 @@ class RunPool:
 
     def _args(self, key: tuple[str, str]) -> tuple:
         name, transport = key
-        return self.doc, name, transport, self.art, self.runs_dir / f"{safe_slug(name)}-{safe_slug(transport)}", self.plot
+        return self.doc, name, transport, self.art, self.runs_dir / run_folder_name(name, transport), self.plot
 
     def submit(self, name: str, transport: str) -> None:
         """Queue ``name`` over ``transport`` (runs start in the order queued)."""
         key = (name, transport)
-        if self._pool is not None:  # no step counts from runs in parallel: they would overwrite each other
+        if transport == socketcan_runs.TRANSPORT:  # batched: see start()
+            self._futures[key] = Future()
+            self._socketcan.append(name)
+        elif self._pool is not None:  # no step counts from runs in parallel: they would overwrite each other
             self._futures[key] = self._pool.submit(_run_one, *self._args(key), False)
         else:
             self._futures[key] = Future()
             self._queue.append(key)
+
+    def start(self) -> None:
+        """Start the socketcan runs queued, all in one go on a thread (in one vcan box where the kernel has no
+        SocketCAN: hil/runners/socketcan_runs.py), beside the worker processes."""
+        if not self._socketcan or self._socketcan_thread is not None:
+            return
+        names = list(self._socketcan)
+
+        def batch() -> None:
+            futures = [self._futures[(n, socketcan_runs.TRANSPORT)] for n in names]
+            try:
+                got = socketcan_runs.run_all(self.design_json, self.art.generated.parent,
+                                             [(n, self.runs_dir / run_folder_name(n, socketcan_runs.TRANSPORT))
+                                              for n in names], self.plot, cc=self.cc)
+            except Exception as exc:  # noqa: BLE001 - raised again by result(), for each run of the batch
+                for f in futures:
+                    f.set_exception(exc)
+                return
+            for n, f in zip(names, futures):
+                f.set_result(got[n])
+
+        self._socketcan_thread = threading.Thread(target=batch, name="socketcan-runs", daemon=True)
+        self._socketcan_thread.start()
 
     def done(self, key: tuple[str, str]) -> bool:
         """Whether run ``key`` has finished (or failed)."""
@@ -311,7 +419,8 @@ class RunPool:
 
     def wait_any(self) -> None:
         """Until one more run has finished, at most :data:`RUN_TIMEOUT_S`."""
-        if self._pool is None:
+        self.start()
+        if self._pool is None and self._queue:
             key = self._queue.pop(0)
             try:
                 self._futures[key].set_result(_run_one(*self._args(key)))
@@ -323,6 +432,8 @@ class RunPool:
             raise UserError(f"no run finished within {RUN_TIMEOUT_S:g} s")
 
     def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if self._socketcan_thread is not None:  # the box bounds its own run (socketcan_runs.BOX_TIMEOUT_S)
+            self._socketcan_thread.join(timeout=socketcan_runs.BOX_TIMEOUT_S)
         if self._pool is not None:
             if isinstance(exc, interrupt.Interrupted):  # stopped: pass the signal on (a SIGTERM reached only us)
                 for proc in list(self._pool._processes.values()):  # noqa: SLF001 - the pool keeps no public list
@@ -398,7 +509,7 @@ def markdown(table: dict[str, Any], design: Design, figure: bool = True) -> str:
         "the float model is the plant in closed loop with the floating-point controller, the other columns",
         "are the compiled firmware over each transport. Nothing is tuned to make a claim hold.",
         "",
-        "| claim | paper | " + " | ".join(cols) + " | verdict |",
+        md_row(["claim", "paper", *cols, "verdict"]),
         "|---|---|" + "---|" * len(cols) + "---|",
     ]
     for r in table["rows"]:
@@ -407,7 +518,7 @@ def markdown(table: dict[str, Any], design: Design, figure: bool = True) -> str:
             p = r["passed"].get(c)
             mark = "" if p is None else (" ✓" if p else " ✗")
             cells.append(r["measured"].get(c, "") + mark)
-        lines.append(f"| {r['claim']} | {r['paper']} | " + " | ".join(cells) + f" | {r['verdict']} |")
+        lines.append(md_row([r["claim"], r["paper"], *cells, r["verdict"]]))
     lines += ["", "![Fig. 4 as reproduced](fig4.png)" if figure else "(no figure: `--plots none`)", ""]
     if table["bit_identical"]:
         same = all(table["bit_identical"].values())

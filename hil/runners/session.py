@@ -278,7 +278,7 @@ def run(doc: dict[str, Any], scenario: Scenario, art: Artifacts, opts: Transport
             arrays = recorder.arrays()
             drawing = plot and figures is not None and len(arrays["t_s"]) > 1
             if drawing:  # the figure process draws while this one writes the other files
-                figures.submit([(scenario.name, arrays)], arrays, folder / "fig4.png", title)
+                figures.submit([(scenario.name, arrays)], arrays, folder / "fig4.png", title, scenario.checks)
         finally:
             recorder.close()
         not_valid = timing.get("not_valid") if opts.mode == "realtime" else None
@@ -301,6 +301,7 @@ def run(doc: dict[str, Any], scenario: Scenario, art: Artifacts, opts: Transport
             "firmware_status": outcome.status, "firmware_counters": outcome.counters,
             "firmware_rejects": outcome.rejects, "firmware_sequence": outcome.sequence,
             "firmware_states_seen": outcome.states_seen,
+            "foreign_frames": outcome.foreign_frames,  # frames on the bus that were no answer (shared SocketCAN)
             "link_budget": budget,
         })
         write_junit(folder, f"{scenario.name}.{opts.transport}", checks, outcome.error, outcome.wall_s,
@@ -311,7 +312,7 @@ def run(doc: dict[str, Any], scenario: Scenario, art: Artifacts, opts: Transport
             except RuntimeError:  # the figure's process died (a stop signal to the whole group): draw it here
                 drawing = False
         if plot and not drawing and len(arrays["t_s"]) > 1:
-            fig4([(scenario.name, arrays)], arrays, folder / "fig4.png", title)
+            fig4([(scenario.name, arrays)], arrays, folder / "fig4.png", title, scenario.checks)
         result = RunResult(folder, opts.transport, outcome, metrics, checks, budget, timing, n_steps, not_valid)
     if stopped is not None:
         stopped.result = result

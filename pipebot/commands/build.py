@@ -3,12 +3,15 @@ from __future__ import annotations
 
 import argparse
 
+from designer.paths import DEFAULT_BUILD_DIR, DEFAULT_DESIGN
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("build", help="build the host firmware program and the SIL library with gcc or clang")
-    p.add_argument("--design", metavar="FILE", default="build/design.json", help="default: build/design.json")
+    p.add_argument("--design", metavar="FILE", default=str(DEFAULT_DESIGN), help=f"default: {DEFAULT_DESIGN}")
     p.add_argument("--cc", default="gcc", help="C compiler (default gcc; clang works too)")
-    p.add_argument("-o", "--output", metavar="DIR", default="build", help="build folder (default: build/)")
+    p.add_argument("-o", "--output", metavar="DIR", default=str(DEFAULT_BUILD_DIR),
+                   help=f"build folder (default: {DEFAULT_BUILD_DIR}/)")
     p.add_argument("--target", choices=("host", "cortex-m3", "cortex-m4"), default="host",
                    help="host: the Linux program and SIL library (default); cortex-m3/m4: the microcontroller image")
     p.set_defaults(run=run)

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from designer.errors import UserError
+from designer.paths import DEFAULT_BUILD_DIR
 
 if TYPE_CHECKING:
     from designer.config import Config
@@ -19,7 +20,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--preset", metavar="NAME", help="built-in preset (default: paper)")
     p.add_argument("--rate", type=float, metavar="HZ", help="control rate, overrides control.rate_hz")
     p.add_argument("--discrete", action="store_true", help="design K with dlqr on the ZOH plant at the rate")
-    p.add_argument("-o", "--output", metavar="DIR", default="build", help="where design.json goes (default: build/)")
+    p.add_argument("-o", "--output", metavar="DIR", default=str(DEFAULT_BUILD_DIR),
+                   help=f"where design.json goes (default: {DEFAULT_BUILD_DIR}/)")
     p.add_argument("--json", action="store_true", help="print design.json to standard output instead of the summary")
     p.set_defaults(run=run)
 

@@ -56,5 +56,5 @@ def run(args: argparse.Namespace) -> int:
             print(line)
         for n in table["notes"]:
             print(n)
-        print(f"\nreport: {Path(args.output) / 'faults.md'}")
+        print(f"\nreport: {Path(args.output) / 'report.html'} (beside it: faults.md, junit.xml)")
     return 0 if table["all_hold"] else 1

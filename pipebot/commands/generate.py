@@ -3,11 +3,13 @@ from __future__ import annotations
 
 import argparse
 
+from designer.paths import DEFAULT_DESIGN, DEFAULT_GENERATED
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("generate", help="render C headers, the C codec and the DBC from design.json")
-    p.add_argument("--design", metavar="FILE", default="build/design.json", help="default: build/design.json")
-    p.add_argument("-o", "--output", metavar="DIR", default="build/generated", help="default: build/generated/")
+    p.add_argument("--design", metavar="FILE", default=str(DEFAULT_DESIGN), help=f"default: {DEFAULT_DESIGN}")
+    p.add_argument("-o", "--output", metavar="DIR", default=str(DEFAULT_GENERATED), help=f"default: {DEFAULT_GENERATED}/")
     p.set_defaults(run=run)
 
 

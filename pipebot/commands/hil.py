@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from designer.errors import UserError
+from designer.paths import DEFAULT_BUILD_DIR, DEFAULT_DESIGN
 
 if TYPE_CHECKING:
     from hil.results.plots import FigureWorker
@@ -27,8 +28,9 @@ def add_transport_arguments(p: argparse.ArgumentParser) -> None:
                    help="lockstep: seconds to wait for a step's answer before it counts as missed (default 1; "
                         "shorter only over a link known to lose frames: a slow answer then counts as lost)")
     p.add_argument("--allow-hash-mismatch", action="store_true", help="accept a firmware built from another design")
-    p.add_argument("--design", metavar="FILE", default="build/design.json", help="default: build/design.json")
-    p.add_argument("--build-dir", metavar="DIR", default="build", help="where the firmware is built (default build/)")
+    p.add_argument("--design", metavar="FILE", default=str(DEFAULT_DESIGN), help=f"default: {DEFAULT_DESIGN}")
+    p.add_argument("--build-dir", metavar="DIR", default=str(DEFAULT_BUILD_DIR),
+                   help=f"where the firmware is built (default {DEFAULT_BUILD_DIR}/)")
     p.add_argument("--cc", default="gcc", help="C compiler for the firmware (default gcc)")
 
 
@@ -136,7 +138,8 @@ def _run(args: argparse.Namespace, figures: FigureWorker | None, plot: bool) -> 
             _summary(exc.result, sc.name, args.transport)
         raise
     _summary(result, sc.name, args.transport)
-    print(f"results in {folder}/")
+    _report(folder, doc, figures)
+    print(f"results in {folder}/ (report.html)")
     o = result.outcome
     if result.not_valid:  # first: a run the host starved ends in errors that are not the firmware's
         also = f"; and then: {o.error}" if o.error else ""
@@ -146,6 +149,20 @@ def _run(args: argparse.Namespace, figures: FigureWorker | None, plot: bool) -> 
         print(f"pipebot hil: {o.error} (the run so far is in {folder}/)", file=sys.stderr)
         return ERROR
     return 0 if result.passed else CHECK_FAILED
+
+
+def _report(folder: Path, doc: dict, figures: FigureWorker | None) -> None:
+    """report.html, last: by the figure process where there is one (Jinja2 is imported there, during the run)."""
+    try:
+        if figures is not None:
+            figures.submit_report(folder, doc)
+            figures.result()
+        else:
+            from hil.results.html_report import write_report
+
+            write_report(folder, doc)
+    except (RuntimeError, OSError, UserError) as exc:  # the results are written: say so, and go on
+        print(f"pipebot hil: report.html not written ({exc})", file=sys.stderr)
 
 
 def _summary(result, name: str, transport: str) -> None:

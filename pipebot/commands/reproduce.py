@@ -14,11 +14,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                          "print the paper's claims beside what was measured",
                        epilog="exit status: 0 the table was written; 2 an error (one line); 130 interrupted by "
                               "SIGINT (143 SIGTERM, 129 SIGHUP): the runs stop and write their folders")
-    p.add_argument("--transports", default="sil,serial,can,pil",
-                   help="comma-separated (default sil,serial,can,pil; pil is left out, saying so, without QEMU)")
+    p.add_argument("--transports", default="sil,serial,can,pil,socketcan",
+                   help="comma-separated (default sil,serial,can,pil,socketcan; pil is left out, saying so, without "
+                        "QEMU; socketcan (can over SocketCAN vcan0, in a user-mode Linux box where the kernel has "
+                        "none: docs/ci.md) without SocketCAN and without the box)")
     p.add_argument("-o", "--output", metavar="DIR", default="runs/reproduce", help="default: runs/reproduce/")
     p.add_argument("--cc", default="gcc", help="C compiler for the firmware (default gcc)")
     p.add_argument("--json", action="store_true", help="print the table as JSON")
+    p.add_argument("--wide", action="store_true",
+                   help="one column per transport, one line per claim (default: fit 120 columns; columns that "
+                        "measured the same share a cell)")
     p.add_argument("--plots", choices=("all", "summary", "none"), default="summary",
                    help="summary: DIR/fig4.png only (default); all: also each run's fig4.png; none: no figure")
     p.add_argument("-j", "--jobs", type=_jobs, metavar="N",
@@ -40,10 +45,11 @@ def run(args: argparse.Namespace) -> int:
     from hil.runners.reproduce import run_all
     from hil.runners.session import TRANSPORTS
 
+    known = (*TRANSPORTS, "socketcan")
     transports = [t.strip() for t in args.transports.split(",") if t.strip()]
     for t in transports:
-        if t not in TRANSPORTS:
-            raise UserError(f"--transports: {t!r} is not one of {', '.join(TRANSPORTS)}")
+        if t not in known:
+            raise UserError(f"--transports: {t!r} is not one of {', '.join(known)}")
     from hil.runners.interrupt import Interrupted, stop_on_signals
 
     quiet = args.json
@@ -60,25 +66,12 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(table, indent=2, sort_keys=True))
         return 0
+    from hil.results.claims_table import table_lines
+
     print()
-    print_table(table)
-    figures = {"all": "  (plots: fig4.png, runs/)", "summary": "  (plot: fig4.png)", "none": ""}[args.plots]
-    print(f"\nreport: {Path(args.output) / 'reproduction.md'}{figures}")
+    for line in table_lines(table, wide=args.wide):
+        print(line)
+    figures = {"all": ", fig4.png, runs/*/fig4.png", "summary": ", fig4.png", "none": ""}[args.plots]
+    print(f"\nreport: {Path(args.output) / 'report.html'} (beside it: reproduction.md, junit.xml{figures})")
     return 0
 
-
-def print_table(table: dict) -> None:
-    cols = table["columns"]
-    head = ["claim", "paper", *cols, "verdict"]
-    body = [[r["claim"], r["paper"], *(r["measured"].get(c, "") + ("" if r["passed"].get(c) is None else
-                                                                  (" ok" if r["passed"][c] else " NO"))
-                                       for c in cols), r["verdict"]] for r in table["rows"]]
-    widths = [max(len(str(x)) for x in col) for col in zip(head, *body)]
-    for line in [head, ["-" * w for w in widths], *body]:
-        print("  ".join(str(x).ljust(w) for x, w in zip(line, widths)).rstrip())
-    for name, same in table["bit_identical"].items():
-        print(f"{name}: torques {'bit-identical' if same else 'DIFFER'} over {', '.join(cols[1:])}")
-    for where, err in table["errors"].items():
-        print(f"{where}: {err}")
-    for note in table.get("notes", []):
-        print(note)

@@ -6,12 +6,20 @@
  * source: preset paper; K by lqr (continuous); control rate 1000 Hz
  *
  * Each macro's comment gives its real value, unit, and quantization error
- * (|quantized - real|). Scaling and overflow behaviour: pb_control.h.
+ * (|quantized - real|). Scaling and overflow behaviour:
+ * firmware/core/pb_control.h.
+ *
+ * Macros only: this header includes nothing, so a C or C++ project can use
+ * the generated folder alone. PB_CTRL_COEFFS_INIT initializes the firmware
+ * core's pb_ctrl_coeffs_q_t (firmware/core/pb_control.h), which the core's
+ * sources include themselves.
  */
 #ifndef PB_DESIGN_H
 #define PB_DESIGN_H
 
-#include "pb_control.h"
+#ifdef __cplusplus
+extern "C" {
+#endif
 
 #define PB_DESIGN_HASH32 0x5E954FDBu /* first 32 bits of the design hash */
 #define PB_DESIGN_HASH "5e954fdbfe766c19d0df4bfff0fdb0776339cb11b29f612e6c49f64c2edf9025"
@@ -71,5 +79,9 @@
     PB_PID_PV, PB_PID_PW, PB_PID_IV, PB_PID_IW, PB_PID_DV, PB_PID_DW, \
     PB_PID_A, PB_PID_A_FRAC, PB_OUT_SHIFT, PB_ROUND_NEAREST, \
     PB_PID_I_LIMIT, PB_PID_D_LIMIT, PB_TAU_LIMIT }
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif /* PB_DESIGN_H */

@@ -17,6 +17,10 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#ifdef __cplusplus
+extern "C" {
+#endif
+
 #define PB_MSG_OK 0
 #define PB_MSG_ERR_LENGTH (-1)
 #define PB_MSG_ERR_RANGE (-2)
@@ -237,5 +241,9 @@ int pb_msg_dlc(uint32_t can_id);
 
 /** CAN id of a serial msg_id, or 0 when no message has it. */
 uint32_t pb_msg_can_id_of_serial(uint8_t serial_id);
+
+#ifdef __cplusplus
+}
+#endif
 
 #endif /* PB_MESSAGES_H */

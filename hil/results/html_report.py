@@ -1,0 +1,317 @@
+"""report.html: one self-contained page that a reviewer opens, for a run, ``reproduce`` or ``faults`` folder.
+
+The page needs nothing but itself: the CSS is inline, every figure is a ``data:`` URI, and its
+Content-Security-Policy forbids any other source, so a report mailed or attached to a CI job shows
+the same everywhere and never reaches the network. It is rendered from templates/report.html.j2 with
+autoescaping on: a scenario name or an error message is text, never markup.
+
+What it shows is read from the folder's own files, nothing is run again: ``metrics.json`` (a run),
+``reproduction.json`` or ``faults.json`` with ``runs/*/metrics.json``, the PNG figures, and the
+``design.json`` the firmware was built from (passed in, or found beside the folder by its hash).
+"""
+from __future__ import annotations
+
+import base64
+import importlib.resources
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import jinja2
+
+from designer.errors import UserError
+from designer.fileio import write_atomic
+from designer.paths import DEFAULT_DESIGN
+
+REPORT = "report.html"
+SCREENSHOT = "report.png"
+"""A screenshot of the report (tests keep one beside it); never inlined into the report itself."""
+KINDS = {"reproduction.json": "reproduce", "faults.json": "faults", "metrics.json": "run"}
+"""The file that makes a folder a pipebot folder, and which kind (looked for in this order)."""
+STATES = ("phi", "phidot", "psi", "psidot")  # eq. (14): the order of K's columns
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One table cell: its text and a CSS class (``pass``, ``fail``, ``na`` or none)."""
+
+    text: str
+    cls: str = ""
+
+
+@dataclass
+class Table:
+    """A titled table; ``rows`` of :class:`Cell` (plain strings are wrapped)."""
+
+    title: str
+    head: list[str]
+    rows: list[list[Cell]] = field(default_factory=list)
+
+    def add(self, *cells: Cell | str | Any) -> None:
+        self.rows.append([c if isinstance(c, Cell) else Cell(_text(c)) for c in cells])
+
+
+@dataclass
+class Section:
+    """A heading, lines of text, its tables, figures (caption, data URI), and notes after them."""
+
+    title: str
+    tables: list[Table] = field(default_factory=list)
+    figures: list[tuple[str, str]] = field(default_factory=list)
+    lines: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    folded: bool = False  # shown collapsed (<details>): long, and secondary
+
+
+def write_report(folder: Path, design: dict[str, Any] | None = None) -> Path:
+    """Render ``folder/report.html`` from the folder's files; returns its path.
+
+    Parameters
+    ----------
+    folder : Path
+        A run folder (``metrics.json``), a ``pipebot reproduce`` folder (``reproduction.json``) or a
+        ``pipebot faults`` folder (``faults.json``).
+    design : dict, optional
+        The design.json document; without it, one is looked for beside the folder (its hash must match).
+
+    Raises
+    ------
+    UserError
+        ``folder`` is missing, is not a pipebot folder, or holds a file that is not valid JSON.
+    """
+    folder = Path(folder)
+    page = render(context(folder, design))
+    write_atomic(folder / REPORT, page)
+    return folder / REPORT
+
+
+def kind_of(folder: Path) -> str:
+    """``run``, ``reproduce`` or ``faults``; a :class:`UserError` in one line for anything else."""
+    if not folder.is_dir():
+        raise UserError(f"{folder}: no such folder")
+    for name, kind in KINDS.items():
+        if (folder / name).is_file():
+            return kind
+    raise UserError(f"{folder}: not a pipebot folder (no {', '.join(KINDS)})")
+
+
+def render(ctx: dict[str, Any]) -> str:
+    """The page: templates/report.html.j2 with autoescaping on."""
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(importlib.resources.files("pipebot_templates"))),
+                             autoescape=True, undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
+    return env.get_template("report.html.j2").render(**ctx)
+
+
+def context(folder: Path, design: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Everything the template shows, read from ``folder``."""
+    kind = kind_of(folder)
+    name = next(n for n, k in KINDS.items() if k == kind)
+    doc = _json(folder / name)
+    design = design or find_design(folder, doc.get("design_hash"))
+    try:
+        if kind == "run":
+            title = f"{doc.get('scenario')} over {doc.get('transport')} ({doc.get('mode')})"
+            verdict, sections = _run(folder, doc)
+        else:
+            title = "pipebot reproduce: the paper's claims" if kind == "reproduce" else "pipebot faults"
+            verdict, sections = (_reproduce if kind == "reproduce" else _faults)(folder, doc)
+            sections += _runs(folder, doc.get("runs"))
+        sections.append(_design(design, doc.get("design_hash")))
+    except (KeyError, TypeError, AttributeError, ValueError, IndexError) as exc:  # JSON, but not as pipebot writes it
+        raise UserError(f"{folder / name}: not as pipebot writes it ({type(exc).__name__}: {exc})") from None
+    for s in sections:  # an empty table says nothing (a lockstep run has no timing)
+        s.tables = [t for t in s.tables if t.rows]
+    return {"title": title, "kind": kind, "folder": folder.resolve().name, "verdict": verdict,
+            "design_hash": str(doc.get("design_hash") or "unknown"), "sections": sections}
+
+
+def find_design(folder: Path, design_hash: str | None) -> dict[str, Any] | None:
+    """The design.json beside ``folder`` (itself, its ``build/``, or a parent's) whose hash is ``design_hash``."""
+    for d in (folder, folder.parent, folder.parent.parent):  # a run of hil (runs/X/), of reproduce (DIR/runs/X/)
+        for path in (d / "design.json", d / "build" / "design.json", d / DEFAULT_DESIGN):
+            try:
+                doc = json.loads(path.read_text())
+            except (OSError, ValueError):
+                continue
+            if isinstance(doc, dict) and (design_hash is None or doc.get("design_hash") == design_hash):
+                return doc
+    return None
+
+
+def _json(path: Path) -> dict[str, Any]:
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise UserError(f"{path}: cannot read it as JSON ({exc})") from None
+    if not isinstance(doc, dict):
+        raise UserError(f"{path}: not a pipebot file (a JSON object expected)")
+    return doc
+
+
+def _text(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, (list, tuple)):
+        return "..".join(_text(x) for x in v)
+    return str(v)
+
+
+def _mark(passed: bool | None, text: str = "") -> Cell:
+    if passed is None:
+        return Cell(text or "n/a", "na")
+    return Cell(text or ("PASS" if passed else "FAIL"), "pass" if passed else "fail")
+
+
+def _figures(paths: list[Path]) -> list[tuple[str, str]]:
+    return [(str(p.name if len(p.parts) < 2 else Path(p.parent.name) / p.name),
+             "data:image/png;base64," + base64.b64encode(p.read_bytes()).decode("ascii"))
+            for p in paths if p.name != SCREENSHOT]
+
+
+def _run(folder: Path, m: dict[str, Any]) -> tuple[Cell, list[Section]]:
+    judged = not m.get("error") and not m.get("realtime_not_valid")
+    checks = Table("Checks", ["check", "claim", "needs", "measured", "result"])
+    for c in m.get("checks", []):
+        checks.add(c["name"], c["claim"], f"{c['metric']} {c['compare']} {_text(c['threshold'])}",
+                   _text(c["measured"]), _mark(c["passed"] if judged else None))
+    ok = judged and all(c["passed"] for c in m.get("checks", []))
+    verdict = _mark(ok if judged else False,
+                    "every check passed" if ok else "a check failed" if judged else
+                    f"not judged: {m.get('error') or m.get('realtime_not_valid')}")
+    summary = Section("Run", lines=[f"{m.get('steps')} of {m.get('steps_planned')} steps in "
+                                    f"{_text(m.get('wall_s'))} s; firmware states "
+                                    f"{' -> '.join(m.get('firmware_states_seen') or []) or 'none reported'}"],
+                      tables=[checks])
+    if m.get("error"):
+        summary.lines.append(f"error: {m['error']}")
+    figures = Section("Figures", figures=_figures(sorted(folder.glob("*.png"))))
+    link = Section("Link budget", lines=list(m.get("link_budget") or ["no link (sil): no budget"]))
+    counters = Table("Frame counters", ["group", "counter", "value"])
+    for group in ("firmware_counters", "firmware_rejects", "firmware_sequence"):
+        for k, v in sorted((m.get(group) or {}).items()):
+            counters.add(group.removeprefix("firmware_"), k, v)
+    if m.get("foreign_frames") is not None:  # on a shared bus: frames the harness saw that were no answer
+        counters.add("harness", "foreign frames", m["foreign_frames"])
+    timing = Table("Timing", ["timing", "value"])
+    for k, v in _flat(m.get("timing") or {}):
+        timing.add(k, v)
+    metrics = Table("Metrics", ["metric", "value"])
+    for k, v in sorted((m.get("metrics") or {}).items()):
+        metrics.add(k, v)
+    return verdict, [summary, figures, link, Section("Firmware", tables=[counters, timing]),
+                     Section("Metrics", tables=[metrics], folded=True)]
+
+
+def _flat(d: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
+    out = []
+    for k, v in sorted(d.items()):
+        out += _flat(v, f"{prefix}{k}.") if isinstance(v, dict) else [(prefix + k, v)]
+    return out
+
+
+def _reproduce(folder: Path, t: dict[str, Any]) -> tuple[Cell, list[Section]]:
+    cols = t["columns"]
+    claims = Table("Claims", ["claim", "paper", *cols, "verdict"])
+    for r in t["rows"]:
+        cells = [_mark(r["passed"].get(c), r["measured"].get(c, "")) if r["passed"].get(c) is not None
+                 else Cell(r["measured"].get(c, "")) for c in cols]
+        v = r["verdict"]
+        claims.add(r["claim"], r["paper"], *cells,
+                   Cell(v, "pass" if v == "holds" else "na" if v == "not a claim" else "fail"))
+    held = sum(r["verdict"] == "holds" for r in t["rows"])
+    judged = sum(r["verdict"] != "not a claim" for r in t["rows"])
+    lines = [f"{name}: torques {'bit-identical' if same else 'DIFFER'} over {', '.join(cols[1:])}"
+             for name, same in t.get("bit_identical", {}).items()]
+    lines += [f"{where}: {err}" for where, err in t.get("errors", {}).items()] + list(t.get("notes", []))
+    ins = Table("Instructions per control step (pil, QEMU -icount)", ["scenario", "core", "min", "median", "max",
+                                                                       "steps"])
+    for name, v in sorted((t.get("instructions_per_step") or {}).items()):
+        ins.add(name, v.get("core"), v.get("min"), v.get("median"), v.get("max"), v.get("steps"))
+    verdict = _mark(held == judged and not t.get("errors"), f"{held} of {judged} claims hold")
+    return verdict, [Section("Claims", tables=[claims], notes=lines),
+                     Section("Figures", figures=_figures([p for p in [folder / "fig4.png"] if p.is_file()])),
+                     Section("Instruction counts", tables=[ins] if ins.rows else [],
+                             lines=[] if ins.rows else ["no pil run: no instruction counts"])]
+
+
+def _faults(folder: Path, t: dict[str, Any]) -> tuple[Cell, list[Section]]:
+    ts = t["transports"]
+    measured = t.get("measured_columns") or (sorted(t["rows"][0]["measured"]) if t["rows"] else [])
+    table = Table("Faults", ["fault", "expected", *measured, *ts, "torques"])
+    for r in t["rows"]:
+        same = r.get("bit_identical")
+        table.add(r["fault"], r["expected"], *(r["measured"].get(c, "") for c in measured),
+                  *(_mark(str(r["verdict"][x]).startswith("ok"), r["verdict"][x]) for x in ts),
+                  _mark(None, "-") if same is None else _mark(same, "bit-identical" if same else "DIFFER"))
+    lines = [f"{r['fault']} over {x} failed: {f}" for r in t["rows"] for x, fs in r.get("failed", {}).items()
+             for f in fs] + list(t.get("notes", []))
+    verdict = _mark(bool(t.get("all_hold")), "every fault verdict holds" if t.get("all_hold") else
+                    "a fault verdict does not hold")
+    return verdict, [Section("Faults", tables=[table], notes=lines)]
+
+
+def _runs(folder: Path, names: list[str] | None) -> list[Section]:
+    """The table's run folders (``names`` under ``folder/runs``, default all): outcome, frame counters, link
+    budget, figures."""
+    if names is None:
+        names = sorted(p.parent.name for p in (folder / "runs").glob("*/metrics.json"))
+    runs = [(n, _json(folder / "runs" / n / "metrics.json")) for n in names
+            if (folder / "runs" / n / "metrics.json").is_file()]
+    table = Table("Runs", ["run", "steps", "wall [s]", "checks passed", "error"])
+    ins = Table("Instructions per control step (pil, QEMU -icount)", ["run", "core", "min", "median", "max", "steps"])
+    keys = sorted({f"{g.removeprefix('firmware_')}.{k}" for _, m in runs
+                   for g in ("firmware_counters", "firmware_rejects", "firmware_sequence") for k in (m.get(g) or {})})
+    counters = Table("Frame counters", ["run", *keys])
+    budget = Table("Link budget", ["run", "budget"])
+    for name, m in runs:
+        checks = m.get("checks", [])
+        passed = sum(bool(c["passed"]) for c in checks)
+        table.add(name, f"{m.get('steps')}/{m.get('steps_planned')}", m.get("wall_s"),
+                  _mark(passed == len(checks) and not m.get("error"), f"{passed}/{len(checks)}"),
+                  Cell(m["error"], "fail") if m.get("error") else "")
+        counters.add(name, *((m.get(f"firmware_{k.split('.')[0]}") or {}).get(k.split(".")[1]) for k in keys))
+        for line in m.get("link_budget") or []:
+            budget.add(name, line)
+        if (i := (m.get("timing") or {}).get("instructions_per_step")):
+            ins.add(name, i.get("core"), i.get("min"), i.get("median"), i.get("max"), i.get("steps"))
+    figures = _figures([p for n, _ in runs if (p := folder / "runs" / n / "fig4.png").is_file()])
+    return [Section("Runs", tables=[table, ins]), Section("Frame counters and link budget", tables=[counters, budget]),
+            *([Section("Figures of each run", figures=figures, folded=True)] if figures else [])]
+
+
+def _design(d: dict[str, Any] | None, want: str | None) -> Section:
+    """The design summary: hash, rates, limits, K, the PID coefficients, the sampled loops, the formats."""
+    s = Section("Design")
+    if d is None:
+        s.lines.append(f"design {want or 'unknown'}: its design.json was not found beside this folder "
+                       "(`pipebot report DIR --design FILE` names it)")
+        return s
+    cfg = d.get("inputs", {}).get("config", {})
+    facts = Table("Summary", ["what", "value"])
+    for k, v in (("design hash", d.get("design_hash")), ("source", d.get("inputs", {}).get("source")),
+                 ("generator", d.get("generator")), ("control rate [Hz]", d.get("sampled", {}).get("rate_hz")),
+                 ("torque limit [N*m]", cfg.get("control", {}).get("torque_limit_Nm")),
+                 ("watchdog [periods]", cfg.get("firmware", {}).get("watchdog_periods")),
+                 ("LQR", d.get("lqr", {}).get("method"))):
+        facts.add(k, v)
+    k_table = Table("LQR gain K (u = -K x)", ["", *STATES])
+    for i, row in enumerate(d.get("lqr", {}).get("K", [])):
+        k_table.add(f"tau{i + 1}", *row)
+    pid = d.get("pid", {})
+    pid_table = Table(f"PID ({pid.get('method', '?')}, T_s = {_text(pid.get('ts_s'))} s)", ["coefficient", "value",
+                                                                                          "formula"])
+    for name, formula in sorted(pid.get("formulas", {}).items()):
+        pid_table.add(name, pid.get(name), formula)
+    loops = Table("Sampled loops", ["loop", "spectral radius", "lowest stable rate [Hz]"])
+    for name in ("stabilizer", "velocity"):
+        loop = d.get("sampled", {}).get(name, {})
+        loops.add(name, loop.get("spectral_radius"), loop.get("lowest_stable_rate_hz"))
+    formats = Table("Fixed-point formats", ["signal", "format", "word bits", "fraction bits", "lsb", "max"])
+    for name, f in sorted(d.get("fixed_point", {}).get("formats", {}).items()):
+        formats.add(name, f.get("name"), f.get("word_bits"), f.get("frac_bits"), f.get("lsb"), f.get("max"))
+    s.tables = [facts, k_table, pid_table, loops, formats]
+    return s
+

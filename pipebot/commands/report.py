@@ -1,0 +1,31 @@
+"""``pipebot report DIR``: the folder's results as one self-contained HTML page, DIR/report.html."""
+from __future__ import annotations
+
+import argparse
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("report", help="write DIR/report.html: one self-contained page (figures inline, no network) "
+                                      "for a run folder (pipebot hil), a pipebot reproduce or a pipebot faults folder",
+                       epilog="exit status: 0 written; 2 DIR is missing or not a pipebot folder (one line)")
+    p.add_argument("folder", metavar="DIR", help="a run folder (metrics.json), or a reproduce (reproduction.json) "
+                                                 "or faults (faults.json) folder")
+    p.add_argument("--design", metavar="FILE",
+                   help="the design.json the firmware was built from (default: found beside DIR by its hash)")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from hil.results.html_report import kind_of, write_report
+
+    folder = Path(args.folder)
+    kind_of(folder)  # a bad DIR is told before the design is read
+    design = None
+    if args.design:
+        from designer.design_file import load_design
+
+        design = load_design(args.design)
+    print(f"report: {write_report(folder, design)}")
+    return 0
