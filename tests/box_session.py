@@ -53,6 +53,9 @@ class BoxSession:
     def __init__(self, paper_design) -> None:
         self.root = Path(tempfile.mkdtemp(prefix="pipebot-box-session-"))
         prebuild(paper_design, self.root / "prebuilt")
+        # the plug-in builds the same design into --pipebot-out/build: the same build, already made here
+        (self.root / "plugin").mkdir()
+        (self.root / "plugin" / "build").symlink_to(self.root / "prebuilt" / "build")
         self.junit = {"socketcan": self.root / "socketcan.xml", "examples": self.root / "examples.xml"}
         self.rc = {k: self.root / f"{k}.rc" for k in self.junit}
         self.out = {k: self.root / f"{k}.out" for k in self.junit}
@@ -60,8 +63,7 @@ class BoxSession:
         common = f"{py} -m pytest -p no:cacheprovider -o addopts= -q"
         socketcan = (f"{common} -m socketcan --junitxml={self.junit['socketcan']} --basetemp={self.root / 'bt1'} "
                      + " ".join(SOCKETCAN_TEST_FILES))
-        # the plug-in builds the paper design's firmware into --pipebot-out (inside: gcc is slow but this
-        # runs beside the rest of the suite); examples/ over socketcan only: sil and can run outside
+        # examples/ over socketcan only (sil and can run outside); make finds the firmware up to date
         examples = (f"{common} examples/ --pipebot-transport {BOX_PLUGIN_TRANSPORT} "
                     f"--pipebot-out={self.root / 'plugin'} --junitxml={self.junit['examples']} "
                     f"--basetemp={self.root / 'bt2'}")

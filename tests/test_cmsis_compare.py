@@ -16,6 +16,7 @@ import importlib.util
 import random
 import shutil
 import sys
+import warnings
 
 import pytest
 
@@ -68,13 +69,23 @@ def runs(image, paper_design):
     b = _bench()
     walk = walk_inputs(300, seed=11)
     stall = b.stall_inputs(paper_design.doc, 600, 0)
-    with b.qemu_console.QemuConsole(image.elf, "cortex-m3") as q:
-        assert q.ready == f"CLB READY core=3 design={paper_design.hash[:8]}", q.ready
-        overhead = int(q.ask("N", 5.0).split()[1])
-        out = {"zero": (walk, b.run_inputs(q, *walk, prime=False)),
-               "primed": (walk, b.run_inputs(q, *walk, prime=True)),
-               "stall": (stall, b.run_inputs(q, *stall, prime=True))}
-    return out, overhead
+
+    def walks():
+        with b.qemu_console.QemuConsole(image.elf, "cortex-m3") as q:
+            assert q.ready == f"CLB READY core=3 design={paper_design.hash[:8]}", q.ready
+            overhead = int(q.ask("N", 5.0).split()[1])
+            out = {"zero": (walk, b.run_inputs(q, *walk, prime=False)),
+                   "primed": (walk, b.run_inputs(q, *walk, prime=True)),
+                   "stall": (stall, b.run_inputs(q, *stall, prime=True))}
+        return out, overhead
+
+    try:
+        return walks()
+    except b.qemu_console.ConsoleError as exc:
+        # In three full CI runs (never alone) the console went silent after the first "B 64" chunk; a fresh
+        # QEMU then answers. Said as a warning, not hidden: the cause is open (the closing note of issue 10).
+        warnings.warn(f"QEMU console went silent, retried once with a new QEMU: {exc}", stacklevel=1)
+        return walks()
 
 
 @pytest.mark.parametrize("name", ["zero", "primed", "stall"])

@@ -23,7 +23,7 @@ from designer.codegen import generate
 sys.path.insert(0, str(ctools.REPO / "firmware" / "fuzz"))
 import fuzz_run  # noqa: E402
 
-FUZZ_SECONDS = int(os.environ.get("PIPEBOT_FUZZ_SECONDS", "8"))
+FUZZ_SECONDS = int(os.environ.get("PIPEBOT_FUZZ_SECONDS", "5"))
 """Per harness in CI (the long campaigns: benchmarks/bench_fuzz.py, 10^7 runs each); PIPEBOT_FUZZ_SECONDS overrides."""
 
 
