@@ -56,7 +56,9 @@ def floor_design():
     return make_design(config.validate(raw, "floor"))
 
 
-@settings(max_examples=3000, deadline=None)
+# 1,000 drawn states here (as for the floor design below); the bound's every corner is in
+# test_edge_cases..., and 100,000 random states are checked bit for bit in tests/test_bitexact.py
+@settings(max_examples=1000, deadline=None)
 @given(data=st.data())
 def test_random_states_stay_within_the_bound(paper_design, data):
     x, omega, v_ref, wheels = data.draw(inputs_and_state(paper_design))
