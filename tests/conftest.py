@@ -54,8 +54,8 @@ def _box_wanted(session: pytest.Session) -> bool:
 def pytest_runtest_setup(item: pytest.Item) -> None:
     """Start the vcan box's work beside the rest of the suite, once the session reaches box_session.START_AT.
 
-    Not at the very start: tests/test_cmsis_compare.py's QEMU console has twice timed out in a full run
-    while the box was booting beside it (not reproduced alone; docs/ci.md), so the box starts after it.
+    Not at the very start: tests/test_cmsis_compare.py's QEMU console went silent in full runs, twice with
+    the box booting beside it and once without (never alone; docs/ci.md), so the box keeps out of its way.
     """
     import box_session
 
