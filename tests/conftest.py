@@ -12,7 +12,6 @@ import os
 import pytest
 
 from designer import config
-from designer import config as config_module
 
 _DESELECTED: list[str] = []
 
@@ -59,15 +58,15 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
     """
     import box_session
 
-    config = item.config
-    if config.stash.get(box_session.CHECKED, False):
+    pconf = item.config
+    if pconf.stash.get(box_session.CHECKED, False):
         return
     if item.path.name < box_session.START_AT and box_session.USES_IT not in item.fixturenames:
         return
-    config.stash[box_session.CHECKED] = True
+    pconf.stash[box_session.CHECKED] = True
     if _box_wanted(item.session):
         from designer.design import make_design
-        config.stash[box_session.KEY] = box_session.BoxSession(make_design(config_module.load(preset="paper")))
+        pconf.stash[box_session.KEY] = box_session.BoxSession(make_design(config.load(preset="paper")))
 
 
 def pytest_sessionfinish(session: pytest.Session) -> None:

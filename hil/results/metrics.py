@@ -166,6 +166,13 @@ class CheckResult:
         d["threshold"] = list(self.threshold) if isinstance(self.threshold, tuple) else self.threshold
         return d
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "CheckResult":
+        """The inverse of :meth:`as_dict` (a check read back from metrics.json)."""
+        t = d["threshold"]
+        return cls(d["name"], d["claim"], d["metric"], d["compare"], d["measured"],
+                   tuple(t) if isinstance(t, list) else t, d["passed"])
+
 
 def evaluate(checks: Sequence[Check], metrics: dict[str, Any]) -> list[CheckResult]:
     """Apply each check to the metrics; a missing (``None``) metric fails."""

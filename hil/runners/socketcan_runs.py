@@ -54,9 +54,7 @@ def load_result(folder: Path) -> RunResult:
         doc = json.loads((folder / "metrics.json").read_text())
     except (OSError, ValueError) as exc:
         raise UserError(f"{folder}: no run results ({exc})") from None
-    checks = [CheckResult(c["name"], c["claim"], c["metric"], c["compare"], c["measured"],
-                          tuple(c["threshold"]) if isinstance(c["threshold"], list) else c["threshold"], c["passed"])
-              for c in doc.get("checks", [])]
+    checks = [CheckResult.from_dict(c) for c in doc.get("checks", [])]
     outcome = RunOutcome(steps_done=int(doc.get("steps") or 0), wall_s=float(doc.get("wall_s") or 0.0),
                          error=doc.get("error"), status=doc.get("firmware_status") or {},
                          counters=doc.get("firmware_counters") or {}, rejects=doc.get("firmware_rejects") or {},
