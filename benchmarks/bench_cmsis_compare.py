@@ -41,6 +41,7 @@ import statistics
 import struct
 import subprocess
 import sys
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -56,6 +57,7 @@ CORES = ("cortex-m3", "cortex-m4")
 TOOL_TIMEOUT_S = 120.0
 RUN_TIMEOUT_S = 300.0
 STEP_TIMEOUT_S = 10.0
+STEP_BYTES = 16          # a step of `B`: 8 int16 (cl_bench_main.c)
 SOURCES = [HERE / "cl_bench_main.c", HERE / "cl_ctrl.c", HERE / "cl_mat_vec_mult_q31.c",
            FIRMWARE / "core" / "pb_control.c", FIRMWARE / "ports" / "cortex-m-selftest" / "pb_cmst_console.c",
            *(FIRMWARE / "ports" / "cortex-m" / f for f in ("pb_cm_startup.c", "pb_cm_uart.c", "pb_cm_time.c"))]
@@ -275,8 +277,14 @@ class Trace:
     ticks: dict[str, list[int]]
 
 
-def run_inputs(q, x, omega, v_ref, prime: bool, chunk: int = 64) -> Trace:
-    """Reset (primed or not), then the steps in binary (``B n``), ``chunk`` at a time; the answers."""
+def run_inputs(q, x, omega, v_ref, prime: bool, chunk: int | None = None) -> Trace:
+    """Reset (primed or not), then the steps in binary (``B n``), ``chunk`` at a time; the answers.
+
+    ``chunk`` defaults to what the image's RX ring holds with room to spare
+    (qemu_console.max_steps_in_flight): each chunk is answered before the
+    next is sent, so no byte can find the ring full.
+    """
+    chunk = chunk or qemu_console.max_steps_in_flight(len(b"B 99\n"), STEP_BYTES)
     if q.ask(f"Z {int(prime)}", STEP_TIMEOUT_S) != "Z":
         raise BenchError("the comparison image did not take Z")
     steps = [struct.pack("<8h", *xi, *wi, vi) for xi, wi, vi in zip(x, omega, v_ref)]
@@ -284,7 +292,10 @@ def run_inputs(q, x, omega, v_ref, prime: bool, chunk: int = 64) -> Trace:
     for k in range(0, len(steps), chunk):
         part = steps[k:k + chunk]
         q.send_bytes(f"B {len(part)}\n".encode() + b"".join(part))
-        answers += [q.readline(STEP_TIMEOUT_S) for _ in part]
+        try:
+            answers += [q.readline(STEP_TIMEOUT_S) for _ in part]
+        except qemu_console.ConsoleError as exc:
+            raise type(exc)(f"{exc}; at step {len(answers)} of {len(steps)}: {diagnose_silence(q, chunk)}") from exc
     tr = Trace({v: [] for v in VARIANTS}, {v: [] for v in VARIANTS})
     for ans in answers:
         f = ans.split()
@@ -295,6 +306,22 @@ def run_inputs(q, x, omega, v_ref, prime: bool, chunk: int = 64) -> Trace:
             tr.tau[v].append(n[3 * k:3 * k + 3])
             tr.ticks[v].append(n[9 + k])
     return tr
+
+
+def diagnose_silence(q, chunk: int) -> str:
+    """After a timeout: complete any half-read ``B`` with zero bytes, then ask ``D``; what it says."""
+    try:
+        q.send_bytes(bytes(STEP_BYTES * chunk) + b"\nD\n")
+        deadline = time.monotonic() + 2.0
+        while (left := deadline - time.monotonic()) > 0:
+            line = q.readline(left)
+            if line.startswith("D "):
+                dropped = int(line.split()[1])
+                return (f"the image's RX ring dropped {dropped} bytes" if dropped
+                        else "the image lost no byte and answers again: the wait was on QEMU or the host")
+    except (qemu_console.ConsoleError, ValueError) as exc:
+        return f"the image does not answer D either ({exc})"
+    return "the image does not answer D within 2 s"
 
 
 # ---- analysis --------------------------------------------------------------------------

@@ -14,6 +14,7 @@ from __future__ import annotations
 import copy
 import importlib.util
 import random
+import re
 import shutil
 import sys
 import warnings
@@ -77,15 +78,31 @@ def runs(image, paper_design):
             out = {"zero": (walk, b.run_inputs(q, *walk, prime=False)),
                    "primed": (walk, b.run_inputs(q, *walk, prime=True)),
                    "stall": (stall, b.run_inputs(q, *stall, prime=True))}
-        return out, overhead
+            dropped = int(q.ask("D", 5.0).split()[1])
+        return out, overhead, dropped
 
     try:
         return walks()
     except b.qemu_console.ConsoleError as exc:
-        # In three full CI runs (never alone) the console went silent after the first "B 64" chunk; a fresh
-        # QEMU then answers. Said as a warning, not hidden: the cause is open (the closing note of issue 10).
+        # Before the host kept its chunks within the image's RX ring (qemu_console.RX_WINDOW_BYTES), 64-step
+        # chunks (1,028 bytes into a 256-byte ring) went silent in four CI runs, never alone. The message now
+        # says whether the ring dropped bytes; one retry, said as a warning, not hidden.
         warnings.warn(f"QEMU console went silent, retried once with a new QEMU: {exc}", stacklevel=1)
         return walks()
+
+
+def test_no_received_byte_found_the_images_ring_full(runs):
+    assert runs[2] == 0
+
+
+def test_the_hosts_window_fits_the_images_rx_ring():
+    header = (ctools.REPO / "firmware" / "ports" / "cortex-m" / "pb_cm_uart.h").read_text()
+    ring = int(re.search(r"#define PB_CM_UART_RX_RING (\d+)u", header).group(1))
+    qc = _bench().qemu_console
+    assert qc.RX_RING_BYTES == ring
+    assert qc.RX_WINDOW_BYTES < ring
+    steps = qc.max_steps_in_flight(len(b"B 99\n"), _bench().STEP_BYTES)
+    assert len(b"B 99\n") + steps * 16 <= qc.RX_WINDOW_BYTES < len(b"B 99\n") + (steps + 1) * 16
 
 
 @pytest.mark.parametrize("name", ["zero", "primed", "stall"])
@@ -119,7 +136,7 @@ def test_the_stall_wraps_the_cmsis_style_integral_and_not_pipebots(runs, paper_d
 
 def test_every_call_has_an_instruction_count(runs):
     b = _bench()
-    out, overhead = runs
+    out, overhead, _ = runs
     assert 0 < b.instructions([overhead])[0] < 20
     for _, tr in out.values():
         for v in b.VARIANTS:

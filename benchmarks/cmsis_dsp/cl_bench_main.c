@@ -25,6 +25,11 @@
  *   N                       -> "N <ticks>": the ticks of a call to an empty
  *                              function of the same signature (what the
  *                              timing itself costs)
+ *   D                       -> "D <dropped>": received bytes the UART's RX
+ *                              ring had no room for, since boot (the host
+ *                              keeps fewer bytes in flight than the ring
+ *                              holds, so this stays 0; a silent image is
+ *                              asked it to tell a lost byte from a stop)
  *   anything else           -> "ERR ..."
  * Each call is timed as the product image's PIL_CYCLES (pb_cmst_timing.h):
  * under -icount shift=7 instructions = round(ticks * 40 / 128).
@@ -36,6 +41,7 @@
 #include "cl_ctrl.h"
 #include "pb_cmst_console.h"
 #include "pb_cmst_timing.h"
+#include "pb_cm_uart.h"
 #include "pb_control.h"
 #include "pb_design.h"
 
@@ -121,8 +127,13 @@ static void command(const char *line)
         pb_cmst_put_dec(ticks);
         pb_cmst_put_str("\n");
         return;
+    } else if (line[0] == 'D' && pb_cmst_at_end(s)) {
+        pb_cmst_put_str("D ");
+        pb_cmst_put_dec(pb_cm_uart_rx_dropped());
+        pb_cmst_put_str("\n");
+        return;
     }
-    pb_cmst_put_str("ERR expected `Z <0|1>`, `B <n>` and n steps or `N`\n");
+    pb_cmst_put_str("ERR expected `Z <0|1>`, `B <n>` and n steps, `N` or `D`\n");
 }
 
 int main(void)

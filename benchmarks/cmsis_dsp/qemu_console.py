@@ -10,8 +10,12 @@ QEMU runs ``-M mps2-an385`` (Cortex-M3) or ``mps2-an386`` (Cortex-M4) with
 ``-serial stdio`` on this process's pipes and ``-icount shift=7``, so that
 SysTick ticks convert to instructions exactly as the PIL link converts them
 (``instructions = round(ticks * 40 / 128)``). The CMSDK UART model takes a
-byte only when the guest can receive it, so nothing written early is lost;
-the pipe holds the rest.
+byte only when the guest can receive it, but the image's RX interrupt moves
+every byte it sees into a ring of ``RX_RING_BYTES`` and drops what finds
+the ring full (firmware/ports/cortex-m/pb_cm_uart.h). How fast QEMU's I/O
+thread feeds the UART against how fast the vCPU consumes is up to the host's
+scheduler, so a caller keeps at most ``RX_WINDOW_BYTES`` unanswered bytes in
+flight (``max_steps_in_flight``): then no byte can be lost, whatever the load.
 """
 from __future__ import annotations
 
@@ -29,6 +33,13 @@ MACHINES = {"cortex-m3": "mps2-an385", "cortex-m4": "mps2-an386"}
 ICOUNT_SHIFT = 7
 BOOT_TIMEOUT_S = 10.0
 STOP_TIMEOUT_S = 2.0
+RX_RING_BYTES = 256      # PB_CM_UART_RX_RING (tests/test_cmsis_compare.py holds them equal)
+RX_WINDOW_BYTES = 192    # a quarter of the ring spare for a command line sent ahead
+
+
+def max_steps_in_flight(header_bytes: int, bytes_per_item: int) -> int:
+    """How many ``bytes_per_item`` records may follow a header unanswered within ``RX_WINDOW_BYTES``."""
+    return max(1, (RX_WINDOW_BYTES - header_bytes) // bytes_per_item)
 
 
 class ConsoleError(RuntimeError):
@@ -117,12 +128,3 @@ class QemuConsole:
         """One command, its one-line answer."""
         self.send([line])
         return self.readline(timeout)
-
-    def ask_many(self, lines: list[str], timeout: float, chunk: int = 64) -> list[str]:
-        """Commands answered by one line each, ``chunk`` in flight at a time; ``timeout`` per chunk."""
-        out: list[str] = []
-        for k in range(0, len(lines), chunk):
-            part = lines[k:k + chunk]
-            self.send(part)
-            out += [self.readline(timeout) for _ in part]
-        return out
