@@ -10,7 +10,11 @@ the structure of eqs. (3)-(4): ``L cos(theta_3 - phi)`` is the z-coordinate of
 contact 3 after the body turns by phi.
 
 This function is the one source of the dynamics: the linearization, the
-sampled-loop check and the HIL plant all call :func:`derivatives`.
+sampled-loop check and the HIL plant all call :func:`derivatives` or the RK4
+sub-step built on it. The equations are written once, over a backend that
+supplies sin/cos (``_derivatives``): on floats with ``math`` they are
+:func:`derivatives_tuple`; traced by designer/model_trace.py they become the
+C of the compiled plant (hil/robot/plant_c.py), operation for operation.
 """
 from __future__ import annotations
 
@@ -18,6 +22,7 @@ import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -82,6 +87,11 @@ class RobotParams:
         r = self.diameter_m / 2.0
         return tuple((-self.contact_offset_m, r * math.cos(a), r * math.sin(a)) for a in WHEEL_AZIMUTH_RAD)
 
+    @functools.cached_property
+    def model_constants(self) -> "ModelConstants":
+        """The constants the equations read (:class:`ModelConstants`), computed once."""
+        return ModelConstants.of(self)
+
     def contact_points_body(self) -> np.ndarray:
         """:attr:`contact_points` as a (3, 3) array."""
         return np.array(self.contact_points)
@@ -95,6 +105,127 @@ def rotation(phi: float, psi: float) -> np.ndarray:
     return rz @ ry
 
 
+class ModelConstants(NamedTuple):
+    """The plain constants eqs. (1)-(4) read, derived once from :class:`RobotParams`.
+
+    The backend-generic equations below read only these (and the state and
+    torques), so the same source runs on floats and is traced into C
+    (hil/robot/plant_c.py passes them to the C as ``params[i]`` in this order).
+    """
+
+    mass_kg: float             #: m of eq. (2)
+    wheel_radius_m: float      #: R of eq. (2)
+    inv_wheel_radius_pm: float  #: 1 / R, so F_i = tau_i / R is one multiply (eqs. (3)-(4))
+    contact_offset_m: float    #: x_c = L_a sin(theta), each contact's distance behind the centre
+    contact1_y_m: float        #: body-frame (y, z) of contact 1 (azimuth 0), (D/2) cos/sin
+    contact1_z_m: float
+    contact2_y_m: float        #: contact 2 (azimuth -120 deg)
+    contact2_z_m: float
+    contact3_y_m: float        #: contact 3 (azimuth +120 deg)
+    contact3_z_m: float
+    Iyy_kgm2: float            #: I_yy of eq. (3)
+    Izz_kgm2: float            #: I_zz of eq. (4)
+    drag_gain_kgpm: float      #: rho C_d A / 2 of eq. (1), N per (m/s)^2
+    flow_velocity_mps: float   #: V_f of eq. (1)
+
+    @classmethod
+    def of(cls, p: "RobotParams") -> "ModelConstants":
+        """The constants of one robot, pipe and flow.
+
+        ``drag_gain_kgpm`` is ``0.5 * rho * C_d * A`` left to right, the first
+        factors of eq. (1) as :func:`drag_force` always multiplied them, so
+        the drag keeps its bits.
+        """
+        (_, y1, z1), (_, y2, z2), (_, y3, z3) = p.contact_points
+        return cls(p.mass_kg, p.wheel_radius_m, 1.0 / p.wheel_radius_m, p.contact_offset_m,
+                   y1, z1, y2, z2, y3, z3, p.Iyy_kgm2, p.Izz_kgm2,
+                   0.5 * p.water_density_kgpm3 * p.drag_coefficient * p.frontal_area_m2,
+                   p.flow_velocity_mps)
+
+
+# The equations, written once over a backend ``m`` (``math`` on floats; the
+# tracer's TRACE_MATH on symbols, which turns them into C). Only + - * /,
+# unary minus, abs and m.sin/m.cos: designer/model_trace.py refuses branches
+# on the values, so the C cannot drift from this source.
+
+def _drag_force(P: ModelConstants, v: Any) -> Any:
+    """Eq. (1) with the sign that opposes the relative motion (see :func:`drag_force`)."""
+    rel = P.flow_velocity_mps - v
+    return P.drag_gain_kgpm * rel * abs(rel)
+
+
+def _tilt_moments(P: ModelConstants, phi: Any, psi: Any, tau: Sequence[Any], m: Any) -> tuple[Any, Any]:
+    """Eqs. (3)-(4) with the rotation written out (see :func:`tilt_moments`)."""
+    sf, cf, sp, cp = m.sin(phi), m.cos(phi), m.sin(psi), m.cos(psi)
+    xc = P.contact_offset_m
+    inv_r = P.inv_wheel_radius_pm
+    m_y = m_z = 0.0
+    contacts = ((P.contact1_y_m, P.contact1_z_m), (P.contact2_y_m, P.contact2_z_m),
+                (P.contact3_y_m, P.contact3_z_m))
+    for (py, pz), t in zip(contacts, tau):
+        f = t * inv_r                      # F_i = tau_i / R (eq. 2)
+        x_ry = -xc * cf + pz * sf          # after R_y(phi)
+        z_ry = xc * sf + pz * cf
+        m_y += z_ry * f                    # z is unchanged by R_z(psi)
+        m_z -= (sp * x_ry + cp * py) * f   # y after R_z(psi)
+    return m_y, m_z
+
+
+def _derivatives(P: ModelConstants, y: Sequence[Any], u: Sequence[Any], m: Any) -> tuple[Any, ...]:
+    """Eqs. (2)-(4): ``dy/dt`` of ``y = [x, v, phi, phidot, psi, psidot]`` under torques ``u``."""
+    _, v, phi, phidot, psi, psidot = y
+    m_y, m_z = _tilt_moments(P, phi, psi, u, m)
+    vdot = ((u[0] + u[1] + u[2]) / P.wheel_radius_m + _drag_force(P, v)) / P.mass_kg  # eq. (2)
+    return (v, vdot, phidot, m_y / P.Iyy_kgm2, psidot, m_z / P.Izz_kgm2)
+
+
+def rk4_substep(P: ModelConstants, y: Sequence[Any], u: Sequence[Any], h: Any, m: Any = math) -> tuple[Any, ...]:
+    """One classical Runge-Kutta step of ``h`` on eqs. (2)-(4), torques held.
+
+    ``y + h (k1 + 2 k2 + 2 k3 + k4) / 6`` with ``k1 = f(y)``,
+    ``k2 = f(y + h/2 k1)``, ``k3 = f(y + h/2 k2)``, ``k4 = f(y + h k3)``.
+    This is the sub-step the HIL plant runs (hil/robot/plant.py), on floats or,
+    traced, as the C ``pb_plant_substep`` (hil/robot/plant_c.py).
+
+    Parameters
+    ----------
+    P : ModelConstants
+        ``RobotParams.model_constants`` (or their traced symbols).
+    y : sequence of 6
+        ``[x, v, phi, phidot, psi, psidot]``, SI.
+    u : sequence of 3
+        Wheel torques, N*m.
+    h : float
+        Step, s.
+    m : module-like
+        ``sin``/``cos`` provider: ``math`` (default) or the tracer's.
+
+    Returns
+    -------
+    tuple of 6
+    """
+    half, sixth = 0.5 * h, h / 6.0
+    f = _derivatives
+    k1 = f(P, y, u, m)
+    k2 = f(P, tuple(a + half * b for a, b in zip(y, k1)), u, m)
+    k3 = f(P, tuple(a + half * b for a, b in zip(y, k2)), u, m)
+    k4 = f(P, tuple(a + h * b for a, b in zip(y, k3)), u, m)
+    return tuple(a + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4))
+
+
+def rk4_period(P: ModelConstants, y: Sequence[float], u: Sequence[float], dt: float,
+               substeps: int, m: Any = math) -> tuple[float, ...]:
+    """``substeps`` sub-steps of ``h = dt / substeps``: one control period, torques held.
+
+    The C ``pb_plant_period`` is this loop, written out by hand in
+    hil/robot/plant_c.py (``h = dt / (double)substeps``, the same division).
+    """
+    h = dt / substeps
+    for _ in range(substeps):
+        y = rk4_substep(P, y, u, h, m)
+    return tuple(y)
+
+
 def drag_force(p: RobotParams, v_mps: float) -> float:
     """Drag on the robot along +x, newtons.
 
@@ -103,8 +234,7 @@ def drag_force(p: RobotParams, v_mps: float) -> float:
     relative to the water. The drag here has the same magnitude and opposes the
     relative motion: ``F_d = rho C_d A (V_f - V_r) |V_f - V_r| / 2``.
     """
-    rel = p.flow_velocity_mps - v_mps
-    return 0.5 * p.water_density_kgpm3 * p.drag_coefficient * p.frontal_area_m2 * rel * abs(rel)
+    return _drag_force(p.model_constants, v_mps)
 
 
 def tilt_moments(p: RobotParams, phi: float, psi: float, tau_Nm: Sequence[float]) -> tuple[float, float]:
@@ -114,20 +244,10 @@ def tilt_moments(p: RobotParams, phi: float, psi: float, tau_Nm: Sequence[float]
     rotated contact point ``R(phi, psi) p_i``; ``M = p x (F_i, 0, 0)`` gives
     ``M_y = sum z_i F_i`` and ``M_z = -sum y_i F_i``. Written out with the
     rotation expanded (every contact has ``p_x = -x_c``), which is what the
-    HIL plant evaluates 40 times per control period; tests/test_model.py
+    HIL plant evaluates 8 times per control period; tests/test_model.py
     checks it against the matrix form.
     """
-    sf, cf, sp, cp = math.sin(phi), math.cos(phi), math.sin(psi), math.cos(psi)
-    xc = p.contact_offset_m
-    inv_r = 1.0 / p.wheel_radius_m
-    m_y = m_z = 0.0
-    for (_, py, pz), tau in zip(p.contact_points, tau_Nm):
-        f = tau * inv_r
-        x_ry = -xc * cf + pz * sf          # after R_y(phi)
-        z_ry = xc * sf + pz * cf
-        m_y += z_ry * f                    # z is unchanged by R_z(psi)
-        m_z -= (sp * x_ry + cp * py) * f   # y after R_z(psi)
-    return m_y, m_z
+    return _tilt_moments(p.model_constants, phi, psi, tau_Nm, math)
 
 
 def derivatives(p: RobotParams, state: np.ndarray, tau_Nm: np.ndarray) -> np.ndarray:
@@ -151,13 +271,11 @@ def derivatives(p: RobotParams, state: np.ndarray, tau_Nm: np.ndarray) -> np.nda
 def derivatives_tuple(p: RobotParams, state: tuple[float, ...], tau: tuple[float, float, float]) -> tuple[float, ...]:
     """:func:`derivatives` on plain floats: the same equations without array overhead.
 
-    :func:`derivatives` is this function with arrays around it; the HIL plant
-    calls this one 40 times per control period.
+    :func:`derivatives` is this function with arrays around it; both are the
+    backend-generic ``_derivatives`` on floats with ``math``, the source the
+    compiled plant is traced from.
     """
-    _, v, phi, phidot, psi, psidot = state
-    m_y, m_z = tilt_moments(p, phi, psi, tau)
-    vdot = ((tau[0] + tau[1] + tau[2]) / p.wheel_radius_m + drag_force(p, v)) / p.mass_kg  # eq. (2)
-    return (v, vdot, phidot, m_y / p.Iyy_kgm2, psidot, m_z / p.Izz_kgm2)
+    return _derivatives(p.model_constants, state, tau, math)
 
 
 def stabilizing_dynamics(p: RobotParams, xs: np.ndarray, tau_Nm: np.ndarray) -> np.ndarray:

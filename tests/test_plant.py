@@ -1,4 +1,4 @@
-"""The simulated robot: RK4 on designer.model.derivatives, ZOH torques, and the closed loop."""
+"""The simulated robot: RK4 on the equations of designer.model, ZOH torques, and the closed loop."""
 from __future__ import annotations
 
 import dataclasses
@@ -39,18 +39,20 @@ def run(p: RobotParams, substeps: int, periods: int = 20, dt: float = 0.01,
 def test_plant_calls_the_designers_model_function(params, monkeypatch):
     """Four evaluations of the designer's model per RK4 sub-step, looked up at call time.
 
-    The plant calls derivatives_tuple, the float form that derivatives() wraps."""
+    The Python plant runs designer.model.rk4_substep on the backend-generic
+    equations (the source the C plant is traced from; tests/test_plant_c.py
+    holds the two to the same bits)."""
     calls = []
-    real = designer.model.derivatives_tuple
+    real = designer.model._derivatives
 
     def counting(*args):
         calls.append(args)
         return real(*args)
 
-    monkeypatch.setattr(designer.model, "derivatives_tuple", counting)
-    Plant(params, TILTED, substeps=7).step(UNEQUAL, 0.001)
+    monkeypatch.setattr(designer.model, "_derivatives", counting)
+    Plant(params, TILTED, substeps=7, compiled=False).step(UNEQUAL, 0.001)
     assert len(calls) == 4 * 7
-    assert all(c[0] is params for c in calls)
+    assert all(c[0] is params.model_constants for c in calls)
 
 
 def test_rk4_error_falls_16_times_when_the_step_halves(params):

@@ -1,8 +1,10 @@
 """The simulated robot: the designer's nonlinear model, integrated with RK4.
 
-:class:`Plant` integrates ``designer.model.derivatives`` (eqs. (1)-(4), the
-very function the designer linearizes, looked up on the module at every call,
-never copied) with the classical fourth-order Runge-Kutta method. One control
+:class:`Plant` integrates eqs. (1)-(4) of designer/model.py (the equations the
+designer linearizes, never copied) with the classical fourth-order
+Runge-Kutta method, ``designer.model.rk4_substep``: as C traced from that
+function (hil/robot/plant_c.py) when gcc is there, else in Python; both do the
+same double operations in the same order and give the same bits. One control
 period ``dt`` is split into ``substeps`` equal RK4 steps, and the torque
 command is held constant over the whole period (zero-order hold), as the
 firmware's output is between two commands.
@@ -14,7 +16,9 @@ eq. (16), ``omega_i = v / R``, and the wheel angles are its integral,
 """
 from __future__ import annotations
 
+import ctypes
 import math
+import os
 from dataclasses import replace
 from typing import Any
 
@@ -24,6 +28,7 @@ from numpy.typing import ArrayLike
 from designer import config as _config
 from designer import model as _model
 from designer.model import RobotParams
+from hil.robot import plant_c
 
 
 # Sub-steps the HIL runners use. RK4 with 2 sub-steps per 1 ms period (h = 0.5
@@ -55,6 +60,32 @@ def params_from_design(doc: dict[str, Any], flow_velocity_mps: float | None = No
     return p if flow_velocity_mps is None else replace(p, flow_velocity_mps=float(flow_velocity_mps))
 
 
+# PIPEBOT_PLANT=python runs the Python equations even where the C plant
+# builds (the same bits, about 10 times slower); =c requires the C plant.
+PLANT_BACKEND_ENV = "PIPEBOT_PLANT"
+_DOUBLE_P = ctypes.POINTER(ctypes.c_double)
+
+
+class _CMath:
+    """``sin``/``cos`` as C's: NaN for an infinite argument where ``math`` raises ValueError.
+
+    glibc returns ``x / x`` there (the default NaN, the bits Python's ``inf / inf``
+    gives), so a diverging robot has the same state in both paths, and
+    hil.robot.sensors reports it (``PlantDiverged``) as before.
+    """
+
+    @staticmethod
+    def sin(x: float) -> float:
+        return math.sin(x) if not math.isinf(x) else x / x
+
+    @staticmethod
+    def cos(x: float) -> float:
+        return math.cos(x) if not math.isinf(x) else x / x
+
+
+_C_MATH = _CMath()
+
+
 class Plant:
     """The robot in the pipe, stepped one control period at a time.
 
@@ -67,21 +98,68 @@ class Plant:
         Initial ``[x, v, phi, phidot, psi, psidot]`` (SI); zeros by default.
     substeps : int
         RK4 steps per call of :meth:`step` (default 10).
+    compiled : bool, optional
+        Whether :meth:`step` runs the C traced from the model
+        (hil/robot/plant_c.py) or the Python sub-step
+        (``designer.model.rk4_substep``): the same operations, the same bits.
+        None (default): the C when it builds, unless ``PIPEBOT_PLANT=python``;
+        True: the C or ``RuntimeError`` saying why not; False: Python.
     """
 
-    def __init__(self, params: RobotParams, state: ArrayLike | None = None, substeps: int = 10) -> None:
-        if int(substeps) != substeps or substeps < 1:
-            raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
-        self.params = params
-        self.substeps = int(substeps)
-        self._state = np.zeros(6) if state is None else _vector(state, 6, "state")
-        self._tau = np.zeros(3)
+    def __init__(self, params: RobotParams, state: ArrayLike | None = None, substeps: int = 10,
+                 compiled: bool | None = None) -> None:
+        self.substeps = substeps
+        self._y = np.zeros(6) if state is None else _vector(state, 6, "state")
+        self._u = (0.0, 0.0, 0.0)
         self._t = 0.0
+        self._period = _c_period(compiled)
+        # The state lives in one float64 buffer that the C updates in place; the
+        # ctypes arguments are made once, so a period is one unchecked ctypes call.
+        self._yp = self._y.ctypes.data_as(_DOUBLE_P)
+        self._mv = memoryview(self._y)  # its items are Python floats: the cheapest read of one state
+        self._tau_buf = (ctypes.c_double * 3)()
+        self._taup = ctypes.cast(self._tau_buf, _DOUBLE_P)
+        self._dt_c = ctypes.c_double(0.0)
+        self._n_c = ctypes.c_uint(0)
+        self.params = params
+
+    def __reduce__(self) -> tuple:
+        # ctypes pointers do not pickle: rebuild them (a Plant may go to a worker process).
+        return (_restore, (self._params, self._y.copy(), self._substeps, self._period is not None, self._u, self._t))
+
+    @property
+    def substeps(self) -> int:
+        """RK4 steps per :meth:`step` (a positive integer below 2**32, the C's ``unsigned``)."""
+        return self._substeps
+
+    @substeps.setter
+    def substeps(self, n: int) -> None:
+        if isinstance(n, bool) or not isinstance(n, (int, float, np.integer, np.floating)) \
+                or int(n) != n or not 1 <= n < 2**32:
+            raise ValueError(f"substeps must be a positive integer, got {n!r}")
+        self._substeps = int(n)
+
+    @property
+    def params(self) -> RobotParams:
+        """The robot, pipe and flow being simulated (setting it re-derives the model's constants)."""
+        return self._params
+
+    @params.setter
+    def params(self, p: RobotParams) -> None:
+        self._params = p
+        self._P = p.model_constants
+        self._pbuf = plant_c.plant_params(p)
+        self._pp = self._pbuf.ctypes.data_as(_DOUBLE_P)
+
+    @property
+    def backend(self) -> str:
+        """``"c"`` (the compiled plant) or ``"python"``: who runs :meth:`step`."""
+        return "python" if self._period is None else "c"
 
     @property
     def state(self) -> np.ndarray:
         """``[x, v, phi, phidot, psi, psidot]`` now (a copy), SI units."""
-        return self._state.copy()
+        return self._y.copy()
 
     @property
     def t_s(self) -> float:
@@ -91,49 +169,50 @@ class Plant:
     @property
     def torque_Nm(self) -> np.ndarray:
         """The torques held during the last step (a copy), N*m."""
-        return self._tau.copy()
+        return np.array(self._u)
 
     @property
     def x_m(self) -> float:
-        return float(self._state[0])
+        return self._mv[0]
 
     @property
     def v_mps(self) -> float:
         """Robot velocity along the pipe, ``V_r = dx/dt``, m/s."""
-        return float(self._state[1])
+        return self._mv[1]
 
     @property
     def phi_rad(self) -> float:
-        return float(self._state[2])
+        return self._mv[2]
 
     @property
     def phidot_radps(self) -> float:
-        return float(self._state[3])
+        return self._mv[3]
 
     @property
     def psi_rad(self) -> float:
-        return float(self._state[4])
+        return self._mv[4]
 
     @property
     def psidot_radps(self) -> float:
-        return float(self._state[5])
+        return self._mv[5]
 
     @property
     def wheel_speeds_radps(self) -> np.ndarray:
         """Wheel angular velocities by eq. (16), ``omega_i = v / R``, rad/s."""
-        return _model.wheel_speeds(self.params, self.v_mps)
+        return _model.wheel_speeds(self._params, self._mv[1])
 
     @property
     def wheel_angles_rad(self) -> np.ndarray:
         """Wheel angles, the integral of eq. (16): ``theta_i = x / R``, rad."""
-        return np.full(3, self.x_m / self.params.wheel_radius_m)
+        return np.full(3, self._mv[0] / self._params.wheel_radius_m)
 
     def step(self, tau_Nm: ArrayLike, dt: float) -> None:
         """Advance by ``dt`` with the torques held constant (zero-order hold).
 
         ``substeps`` classical RK4 steps of ``h = dt / substeps`` on
-        ``dy/dt = f(y, tau)``, ``f = designer.model.derivatives`` (eqs. (2)-(4)):
-        ``y += h (k1 + 2 k2 + 2 k3 + k4) / 6``.
+        ``dy/dt = f(y, tau)``, ``f`` = eqs. (2)-(4) of designer/model.py:
+        ``y += h (k1 + 2 k2 + 2 k3 + k4) / 6`` (``designer.model.rk4_substep``,
+        run in Python or as the C traced from it).
 
         Parameters
         ----------
@@ -141,25 +220,71 @@ class Plant:
             Wheel torques ``[tau_1, tau_2, tau_3]``, N*m.
         dt : float
             Control period, s (> 0).
+
+        Raises
+        ------
+        ValueError
+            Torques not 3 finite numbers, ``dt`` not a finite time > 0. A state
+            that becomes infinite or NaN is not refused here: the sensors
+            report it (``hil.robot.sensors.PlantDiverged``).
         """
-        tau = _vector(tau_Nm, 3, "tau_Nm")
+        u = _torques(tau_Nm)
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a finite time > 0, got {dt!r}")
-        h = dt / self.substeps
-        half, sixth = 0.5 * h, h / 6.0
-        y = tuple(float(v) for v in self._state)
-        p = self.params
-        u = (float(tau[0]), float(tau[1]), float(tau[2]))
-        f = _model.derivatives_tuple  # the same equations as derivatives(), on plain floats (speed)
-        for _ in range(self.substeps):
-            k1 = f(p, y, u)
-            k2 = f(p, tuple(a + half * b for a, b in zip(y, k1)), u)
-            k3 = f(p, tuple(a + half * b for a, b in zip(y, k2)), u)
-            k4 = f(p, tuple(a + h * b for a, b in zip(y, k3)), u)
-            y = tuple(a + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4))
-        self._state = np.array(y)
-        self._tau = tau
+        if self._period is not None:
+            buf = self._tau_buf
+            buf[0], buf[1], buf[2] = u
+            if self._dt_c.value != dt:
+                self._dt_c.value = dt
+            if self._n_c.value != self._substeps:
+                self._n_c.value = self._substeps
+            self._period(self._pp, self._yp, self._taup, self._dt_c, self._n_c)
+        else:
+            y = self._y.tolist()
+            try:
+                self._y[:] = _model.rk4_period(self._P, y, u, dt, self._substeps)
+            except ValueError:  # math.sin(inf) raises where C's sin returns NaN: go on as the C does
+                self._y[:] = _model.rk4_period(self._P, y, u, dt, self._substeps, _C_MATH)
+        self._u = u
         self._t += dt
+
+
+def _restore(params: RobotParams, y: np.ndarray, substeps: int, compiled: bool,
+             u: tuple[float, float, float], t: float) -> Plant:
+    plant = Plant(params, y, substeps, compiled=compiled or None)
+    plant._u, plant._t = u, t
+    return plant
+
+
+def _c_period(compiled: bool | None) -> Any:
+    """The C period function, or None for the Python sub-step (see Plant's ``compiled``)."""
+    if compiled is None:
+        choice = os.environ.get(PLANT_BACKEND_ENV, "").strip().lower()
+        if choice not in ("", "auto", "c", "python"):
+            raise ValueError(f"{PLANT_BACKEND_ENV} must be c, python or auto, got {choice!r}")
+        if choice == "python":
+            return None
+        compiled = True if choice == "c" else None
+    if compiled is False:
+        return None
+    lib = plant_c.compiled_plant()
+    if lib is None and compiled:
+        raise RuntimeError(f"the compiled plant is not available: {plant_c.why_no_compiled_plant()}")
+    return None if lib is None else lib.period_unchecked
+
+
+def _torques(value: ArrayLike) -> tuple[float, float, float]:
+    """Three finite torques as floats; the common shapes without numpy's overhead."""
+    if type(value) is np.ndarray and value.shape == (3,):
+        value = value.tolist()
+    if type(value) in (tuple, list) and len(value) == 3:
+        try:
+            u = (float(value[0]), float(value[1]), float(value[2]))
+        except (TypeError, ValueError):
+            u = None
+        if u is not None and math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2]):
+            return u
+    return tuple(_vector(value, 3, "tau_Nm").tolist())  # type: ignore[return-value]
 
 
 def _vector(value: ArrayLike, n: int, what: str) -> np.ndarray:
