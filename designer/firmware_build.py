@@ -98,6 +98,39 @@ def build_firmware(doc: dict[str, Any], build_dir: str | Path = DEFAULT_BUILD_DI
     return Artifacts(out / "pipebot-fw", out / "libpipebot_sil.so", gen, regenerated)
 
 
+def build_batch_library(doc: dict[str, Any], plant_dir: str | Path, plant_cflags: tuple[str, ...] | list[str],
+                        build_dir: str | Path = DEFAULT_BUILD_DIR, cc: str = "gcc", ctrl: str = "design") -> Path:
+    """The batched engine's library, ``build_dir/fw-CC/libpipebot_batch.so`` (make's ``batch`` target).
+
+    The SIL library's sources (core, codec, ``ports/sil/pb_sil.c``) plus
+    ``ports/sil/pb_sil_batch.c`` and the plant model ``plant_dir/pb_plant_model.c``,
+    compiled with ``plant_cflags``. The caller writes that folder
+    (hil/batch/clib.py, with hil/robot/plant_c.py: the designer does not know
+    the plant). Regenerates ``build_dir/generated`` when it is not from
+    ``doc``; make rebuilds only what changed, like the SIL library.
+
+    Raises
+    ------
+    UserError
+        When the compiler is missing or the build fails.
+    """
+    if ctrl not in CTRL_STEPS:
+        raise UserError(f"control step {ctrl!r}: choose one of {', '.join(CTRL_STEPS)}")
+    suffix, ctrl_args = ("-generic", ["CTRL=generic"]) if ctrl == "generic" else ("", [])
+    build = Path(build_dir).resolve()
+    gen = build / "generated"
+    if generated_hash(gen) != doc["design_hash"]:
+        from designer.codegen import generate  # jinja2 and the templates: only when rendering
+
+        generate(doc, gen)
+    if shutil.which(cc) is None:
+        raise UserError(f"--cc {cc}: no such compiler on PATH; install it or choose gcc/clang")
+    out = build / f"fw-{Path(cc).name}{suffix}"
+    _make(build, gen, out, [f"CC={cc}", *ctrl_args, f"PLANT={Path(plant_dir).resolve()}",
+                            "PLANT_CFLAGS=" + " ".join(plant_cflags), "batch"], f"(batch library) with {cc}")
+    return out / "libpipebot_batch.so"
+
+
 def _make(build: Path, gen: Path, out: Path, args: list[str], what: str) -> None:
     """Run firmware/Makefile, bounded; a failure is one line with the compiler's last lines.
 

@@ -3,6 +3,7 @@
 #   make BUILD=../build/pipebot    host program and SIL library (what `pipebot build` runs)
 #   make CC=clang CFLAGS="..."     any compiler; CFLAGS replaces the defaults
 #   make CTRL=generic              the application calls the generic step
+#   make batch PLANT=DIR           the batched engine's library (see "batch" below)
 #
 # Inputs: this folder and $(GEN) (what `pipebot generate` wrote). Outputs go
 # to $(OUT) only; nothing is written into the source tree.
@@ -62,6 +63,34 @@ $(OUT)/pipebot-fw: $(CORE) $(CODEC) $(HOST) $(HEADERS)
 $(OUT)/libpipebot_sil.so: $(CORE) $(CODEC) $(SIL) $(HEADERS)
 	@mkdir -p $(OUT)
 	$(CC) $(CPPFLAGS) $(CFLAGS) $(PIC) -shared -Iports/sil -o $@ $(CORE) $(CODEC) $(SIL)
+
+# ---- batch: N robots and N firmware instances in one C loop (hil/batch) -------
+#
+#   make batch PLANT=DIR PLANT_CFLAGS="..."  -> $(OUT)/libpipebot_batch.so
+#
+# The SIL library's sources plus ports/sil/pb_sil_batch.c and the plant model
+# DIR/pb_plant_model.c (generated from designer/model.py by
+# hil/robot/plant_c.py write_plant_source; designer/firmware_build.py
+# build_batch_library passes its CFLAGS_PLANT as PLANT_CFLAGS). The plant is
+# compiled apart with exactly those flags; the batch loop does float
+# arithmetic too (the sensors' quantization), so it always gets
+# -ffp-contract=off -fno-fast-math: no fused multiply-add, no reassociation.
+PLANT ?= $(BUILD)/batch-plant
+PLANT_CFLAGS ?= -std=c99 -O2 -ffp-contract=off -fno-fast-math
+BATCH := ports/sil/pb_sil_batch.c
+BATCH_FP := -ffp-contract=off -fno-fast-math
+
+$(OUT)/batch-obj/pb_plant_model.o: $(PLANT)/pb_plant_model.c $(PLANT)/pb_plant_model.h
+	@mkdir -p $(@D)
+	$(CC) $(PLANT_CFLAGS) $(PIC) -c -o $@ $<
+
+$(OUT)/libpipebot_batch.so: $(CORE) $(CODEC) $(SIL) $(BATCH) $(HEADERS) $(PLANT)/pb_plant_model.h \
+		$(OUT)/batch-obj/pb_plant_model.o
+	$(CC) $(CPPFLAGS) $(CFLAGS) $(BATCH_FP) $(PIC) -shared -Iports/sil -I$(PLANT) -o $@ \
+		$(CORE) $(CODEC) $(SIL) $(BATCH) $(OUT)/batch-obj/pb_plant_model.o -lm
+
+.PHONY: batch
+batch: $(OUT)/libpipebot_batch.so
 
 clean:
 	rm -rf $(OUT)
