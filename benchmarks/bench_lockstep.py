@@ -7,7 +7,14 @@ the run loop (handshake and process start-up excluded: ``metrics.json``'s
 ``steps_per_s``). Real-time factor = steps per second / 1,000. Then one
 profiled sil run says where the time goes (cProfile, by module).
 
-Run: ``python benchmarks/bench_lockstep.py [--transports sil,serial,can,pil] [--repeat 5]``
+sil is measured three ways: ``sil`` is what ``pipebot hil --transport sil``
+runs (the batched C loop, hil/runners/sil_fast.py, writing the run folder);
+``sil-python`` the Python lockstep loop (the reference, and what a fault
+scenario runs); ``sil-c-only`` the C loop with its frame capture alone, no
+files written (what the run costs before Python formats its results).
+The load average is printed before and after: the machine is shared.
+
+Run: ``python benchmarks/bench_lockstep.py [--transports sil,sil-python,sil-c-only,serial,can,pil] [--repeat 5]``
 (pil needs qemu-system-arm and arm-none-eabi-gcc).
 """
 from __future__ import annotations
@@ -20,6 +27,7 @@ import platform
 import pstats
 import statistics
 import tempfile
+import time
 from pathlib import Path
 
 from designer import config
@@ -31,7 +39,7 @@ from hil.runners.session import TransportOptions, run
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--transports", default="sil,serial,can,pil")
+    ap.add_argument("--transports", default="sil,sil-python,sil-c-only,serial,can,pil")
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     design = make_design(config.load(preset="paper"))
@@ -43,21 +51,30 @@ def main() -> None:
             art = replace(art, elf=build_firmware(design.doc, Path(tmp) / "build", target="cortex-m3").elf)
         print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
               f"Python {platform.python_version()}, load {os.getloadavg()[0]:.2f}")
-        print("| transport | median steps/s | x real time (1 kHz) | runs |")
-        print("|---|---|---|---|")
+        print("| transport | median steps/s | µs/step | x real time (1 kHz) | runs |")
+        print("|---|---|---|---|---|")
         for t in args.transports.split(","):
             rates = []
             for i in range(args.repeat):
-                r = run(design.doc, sc, art, TransportOptions(t), Path(tmp) / f"{t}{i}", plot=False)
+                if t == "sil-c-only":
+                    rates.append(_c_loop_rate(design.doc, sc, art))
+                    continue
+                opts = TransportOptions("sil", sil_python_loop=True) if t == "sil-python" else TransportOptions(t)
+                r = run(design.doc, sc, art, opts, Path(tmp) / f"{t}{i}", plot=False)
                 if r.outcome.error:
                     raise SystemExit(f"{t}: {r.outcome.error}")
                 rates.append(r.outcome.steps_done / r.outcome.wall_s)
             med = statistics.median(rates)
-            print(f"| {t} | {med:,.0f} | {med / 1000:.1f} | " + ", ".join(f"{x:,.0f}" for x in rates) + " |")
-        for t in ("sil", "serial"):
+            print(f"| {t} | {med:,.0f} | {1e6 / med:.1f} | {med / 1000:.1f} | "
+                  + ", ".join(f"{x:,.0f}" for x in rates) + " |")
+        print(f"load after: {os.getloadavg()[0]:.2f}")
+        for t in ("sil", "sil-python", "serial"):
+            if t not in args.transports.split(","):
+                continue
             prof = cProfile.Profile()
+            opts = TransportOptions("sil", sil_python_loop=True) if t == "sil-python" else TransportOptions(t)
             prof.enable()
-            run(design.doc, sc, art, TransportOptions(t), Path(tmp) / f"prof-{t}", plot=False)
+            run(design.doc, sc, art, opts, Path(tmp) / f"prof-{t}", plot=False)
             prof.disable()
             by_module: dict[str, float] = collections.Counter()
             stats = pstats.Stats(prof).stats  # type: ignore[attr-defined]
@@ -69,6 +86,16 @@ def main() -> None:
             print(f"\nwhere the time goes ({t}, cProfile, self time by file, top 8 of {total:.2f} s):")
             for name, secs in sorted(by_module.items(), key=lambda kv: -kv[1])[:8]:
                 print(f"  {100 * secs / total:5.1f} %  {name}")
+
+
+def _c_loop_rate(doc, sc, art) -> float:
+    """Steps per second of the C loop alone (one robot, frame capture on, no run folder)."""
+    from hil.runners.sil_fast import _engine
+
+    engine = _engine(doc, art)  # built and loaded before the clock starts, as a run's firmware is
+    t0 = time.perf_counter()
+    r = engine.run([sc], capture=0, metrics=False)[0]
+    return r.steps / (time.perf_counter() - t0)
 
 
 if __name__ == "__main__":

@@ -6,13 +6,16 @@ pipebot signals are byte-aligned little-endian integers, so each message
 becomes one :class:`struct.Struct`; that is ~10x faster than
 ``cantools.Database.encode_message`` on the lockstep hot path and is checked
 against it (tests/test_wire_codec.py). Encoding saturates to the signal's
-range, like the firmware's generated encoder.
+range, like the firmware's generated encoder. The lockstep loop packs and
+unpacks with :meth:`MessageCodec.encoder_for` and :meth:`MessageCodec.unpack`:
+the same struct and clamps without a dict per message.
 """
 from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable, Sequence
 
 import cantools
 
@@ -61,6 +64,37 @@ class MessageCodec:
             raise EncodeError(f"{self.name}.{bad}: cannot encode {raw.get(bad)!r}: the value is not a finite "
                               "number") from None
         return self.packer.pack(*vals)
+
+    def encoder_for(self, names: Sequence[str]) -> Callable[..., bytes]:
+        """:meth:`encode` of values given in the order of ``names`` (signals not named are 0), without a dict.
+
+        ``encoder_for(names)(*values) == encode(dict(zip(names, values)))``, errors included (tests/test_wire_fast.py).
+
+        Raises
+        ------
+        ValueError
+            A name that is no signal of this message.
+        """
+        unknown = [n for n in names if n not in self.signals]
+        if unknown:
+            raise ValueError(f"{self.name}: no signal {', '.join(unknown)}")
+        names = tuple(names)
+        where = {n: i for i, n in enumerate(names)}
+        limits = tuple((where.get(s, -1), lo, hi) for s, lo, hi in zip(self.signals, self.raw_min, self.raw_max))
+        pack = self.packer.pack
+
+        def encode(*values: int) -> bytes:
+            try:
+                return pack(*[min(hi, max(lo, int(values[i]) if i >= 0 else 0)) for i, lo, hi in limits])
+            except (ValueError, OverflowError, TypeError):
+                return self.encode(dict(zip(names, values)))  # the one-line EncodeError of a bad value
+        return encode
+
+    def unpack(self, data: bytes) -> tuple[int, ...]:
+        """The raw values in :attr:`signals` order (:meth:`decode` without the dict); ValueError on a wrong length."""
+        if len(data) != self.dlc:
+            raise ValueError(f"{self.name}: {len(data)} bytes, expected {self.dlc}")
+        return self.packer.unpack(data)
 
     def decode(self, data: bytes) -> dict[str, int]:
         """Raw values by signal name; raises ValueError on a wrong length."""

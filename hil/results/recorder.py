@@ -10,8 +10,13 @@ numeric columns stay, as packed doubles, for :meth:`Recorder.arrays`.
 
 - ``trajectories.csv``: one row per control step, SI units, the firmware's
   state and its reason (from the last STATUS);
-- ``can.log`` (candump) and ``can.asc`` (Vector ASCII), written with
-  python-can's own writers, so any CAN tool opens them. Their timestamps
+- ``can.log`` (candump) and ``can.asc`` (Vector ASCII): python-can's own
+  writers open and close them (headers, trailer) and the frame lines are
+  formatted here exactly as their ``on_message_received`` formats them
+  (:mod:`hil.results.frame_lines`: building a ``can.Message`` per frame cost
+  a third of a sil step; a test holds the files byte-equal to python-can's,
+  tests/test_recorder_fast.py),
+  so any CAN tool opens them. Their timestamps
   are wall-clock: the run's start (Unix seconds, whole milliseconds) plus
   the run's own time (simulated in lockstep), which ``trajectories.csv``
   keeps as ``t_s`` from 0. Tools expect a log that starts at a date:
@@ -24,6 +29,7 @@ from __future__ import annotations
 
 import array
 import csv
+import io
 import time
 from datetime import datetime
 from pathlib import Path
@@ -32,6 +38,7 @@ from typing import Sequence
 import can
 import numpy as np
 
+from hil.results.frame_lines import FrameBlock, FrameLines
 from hil.runners import interrupt
 
 COLUMNS = ("t_s", "v_mps", "phi_rad", "phidot_radps", "psi_rad", "psidot_radps",
@@ -53,8 +60,21 @@ class _RunASCWriter(can.io.ASCWriter):
     def _format_header_datetime(self, dt: datetime) -> str:
         # the ``date`` line (what readers take the start from); ``Begin Triggerblock`` has it too. A
         # python-can without this hook dates the file when it opened, a few ms off: the tests would say so
-        # (tests/test_can_log_tools.py)
-        return super()._format_header_datetime(self._start)
+        # (tests/test_can_log_tools.py). The milliseconds in three digits: python-can 4.6 writes 42 ms as
+        # ".42", which its own ASCReader (strptime's %f) reads back as 420 ms: one run in ten (a start whose
+        # milliseconds are below 100) had an ASC date 0.1 to 0.9 s late
+        start = self._start
+        return start.strftime(f"%a %b %d %H:%M:%S.{start.microsecond // 1000 % 1000:03d} %Y")
+
+
+_ROW_FORMAT = ",".join(["%.9g"] * len(NUMERIC_COLUMNS)) + ","
+
+
+def _csv_tail(fw_state: str, fw_reason: str) -> str:
+    """The end of a trajectories.csv row, the two names as ``csv.writer`` writes them (quoted if they must be)."""
+    buf = io.StringIO()
+    csv.writer(buf).writerow(["0", fw_state, fw_reason])
+    return buf.getvalue()[2:]
 
 
 class Recorder:
@@ -90,6 +110,9 @@ class Recorder:
                          _RunASCWriter(self.folder / "can.asc", datetime.fromtimestamp(self.start_unix_s))]
         # the ASC file's times count from its first event: make that the run's start, not the first frame
         self._writers[1].log_event("pipebot run start", self.start_unix_s)
+        self._frame_lines = FrameLines(self.channel, self._writers[1].channel, self._writers[1].started)
+        self._log_file, self._asc_file = self._writers[0].file, self._writers[1].file
+        self._row_tails: dict[tuple[str, str], str] = {}
         self._csv_file.flush()
 
     @property
@@ -108,11 +131,15 @@ class Recorder:
         state and reason (``""`` when unknown)."""
         _, v, phi, phidot, psi, psidot = state
         values = (t, v, phi, phidot, psi, psidot, tau[0], tau[1], tau[2], v_ref)
-        line = [f"{x:.9g}" for x in values] + [fw_state, fw_reason]
+        # "%.9g" is f"{x:.9g}" (the same float repr routine); the two names go through csv once per pair
+        tail = self._row_tails.get((fw_state, fw_reason))
+        if tail is None:
+            tail = self._row_tails[(fw_state, fw_reason)] = _csv_tail(fw_state, fw_reason)
+        line = _ROW_FORMAT % values + tail
         interrupt.hold()  # a stop signal waits for the whole row: the arrays and the file stay equal
         try:
             self._data.extend(values)
-            self._csv.writerow(line)
+            self._csv_file.write(line)
             self._write_messages()
             self._since_flush += 1
             if self._since_flush >= FLUSH_EVERY_ROWS:
@@ -120,17 +147,59 @@ class Recorder:
         finally:
             interrupt.release()
 
+    def rows(self, values: np.ndarray, names: Sequence[tuple[str, str]], frames: FrameBlock) -> None:
+        """Many steps at once: the files :meth:`row` and :meth:`message`, called one by one, would write.
+
+        Parameters
+        ----------
+        values : ndarray (rows, 10)
+            The numeric columns of each row (``NUMERIC_COLUMNS``: t, state without x, torques, set-point).
+        names : sequence of (str, str)
+            Each row's firmware state and reason.
+        frames : FrameBlock
+            The wire messages in the order they are booked, each before its ``before_row``.
+
+        Written in chunks that end where :meth:`row` flushes (every :data:`FLUSH_EVERY_ROWS` rows).
+        """
+        table = np.asarray(values, dtype=float).reshape(-1, len(NUMERIC_COLUMNS))
+        j, n_msgs, before = 0, len(frames), frames.before_row
+        self._write_messages()  # what was booked one by one comes first
+        a = 0
+        while a < len(table) or j < n_msgs:
+            b = min(len(table), a + FLUSH_EVERY_ROWS - self._since_flush)
+            lines = []
+            for (fw_state, fw_reason), row in zip(names[a:b], table[a:b].tolist()):
+                tail = self._row_tails.get((fw_state, fw_reason))
+                if tail is None:
+                    tail = self._row_tails[(fw_state, fw_reason)] = _csv_tail(fw_state, fw_reason)
+                lines.append(_ROW_FORMAT % tuple(row) + tail)
+            j0 = j
+            while j < n_msgs and (before[j] < b or a >= len(table)):
+                j += 1
+            log, asc = self._frame_lines.block_lines(self._start_us, frames, j0, j) if j > j0 else ("", "")
+            interrupt.hold()  # as row(): the arrays and the files stay equal
+            try:
+                self._data.frombytes(np.ascontiguousarray(table[a:b]).tobytes())
+                self._csv_file.write("".join(lines))
+                self._log_file.write(log)
+                self._asc_file.write(asc)
+                self._since_flush += b - a
+                if self._since_flush >= FLUSH_EVERY_ROWS:
+                    self.flush()
+            finally:
+                interrupt.release()
+            a = b
+
     def message(self, can_id: int, data: bytes, tx: bool, t: float) -> None:
         """One wire message; ``tx`` is harness-to-firmware (written with the next row, or at close)."""
         self._pending.append((t, can_id, data, tx))
 
     def _write_messages(self) -> None:
-        for t, can_id, data, tx in self._pending:
-            stamp = (self._start_us + round(t * 1e6)) / 1e6
-            msg = can.Message(timestamp=stamp, arbitration_id=can_id, data=data, is_extended_id=False,
-                              is_rx=not tx, channel=self.channel)
-            for w in self._writers:
-                w.on_message_received(msg)
+        if not self._pending:
+            return
+        log, asc = self._frame_lines.lines(self._start_us, self._pending)
+        self._log_file.write(log)
+        self._asc_file.write(asc)
         self._pending.clear()
 
     def flush(self) -> None:

@@ -29,6 +29,14 @@ encoder that reads the speed of eq. (16) exactly.
 
 With every noise, bias and latency zero (the default) and ``C = 0``, each raw
 value is exactly the rounded true value.
+
+The per-period work runs on plain Python floats, not numpy arrays (a sil step
+is a few microseconds; numpy's per-call overhead was a quarter of it): the
+same IEEE operations in the same order, so the same bits. The noise is drawn
+from each sensor's generator in blocks of :data:`NOISE_BLOCK_PERIODS` periods:
+numpy's ``Generator.standard_normal`` fills an array one value after the
+other from the same stream, so a block gives the numbers that one draw per
+period gives (tests/test_sensors_fast.py holds both equal).
 """
 from __future__ import annotations
 
@@ -54,6 +62,8 @@ loop the LQR could hold; 10^12 periods (8 TB of FIFO) ended in MemoryError."""
 MAX_COUNTS_PER_REV = 2**24
 """Counts are float64: 2**24 counts/rev keep every count exact over 600 s at 40 rad/s (2**24 * 24,000 rad / 2 pi
 < 2**53), and no real encoder has 16.7 million counts per revolution."""
+NOISE_BLOCK_PERIODS = 256
+"""Periods of noise drawn from a sensor's generator at once (the stream is the same as one draw per period)."""
 MAX_SENSOR_ERROR = 1e3
 """|bias| and noise std at most, rad, rad/s: 50 times the widest design range (the wheel's 40 rad/s and the rates'
 20 rad/s); beyond it every reading saturates anyway, and 1e308 overflows to inf and NaN."""
@@ -120,6 +130,15 @@ class Channel:
     fmt: QFormat
     signal: Signal
 
+    def __post_init__(self) -> None:
+        # to_raw's constants, derived once: it runs 8 times a period
+        object.__setattr__(self, "_bound", (max(abs(self.signal.raw_min), abs(self.signal.raw_max)) + 1) * self.fmt.lsb)
+        object.__setattr__(self, "_scale", 1 << self.fmt.frac_bits)  # an int, as QFormat.to_raw multiplies by
+        clamps = (self.fmt.raw_min, self.fmt.raw_max, self.signal.raw_min, self.signal.raw_max)
+        if clamps[0] <= clamps[2] <= clamps[3] <= clamps[1]:  # the signal's range inside the word: one clamp does both
+            clamps = (clamps[2], clamps[3], clamps[2], clamps[3])
+        object.__setattr__(self, "_clamps", clamps)
+
     @classmethod
     def of(cls, doc: dict[str, Any], message: str, signal: str, fmt_name: str) -> "Channel":
         """The channel of ``message.signal`` in format ``fmt_name`` of a design."""
@@ -136,12 +155,19 @@ class Channel:
         Infinite values saturate; NaN raises ``ValueError`` (a diverged plant
         has no reading).
         """
-        if math.isnan(value):
+        if value != value:  # NaN
             raise ValueError(f"{self.signal.name}: cannot encode NaN")
         # Clip far outside the range first so huge values do not overflow.
-        bound = (max(abs(self.signal.raw_min), abs(self.signal.raw_max)) + 1) * self.fmt.lsb
-        raw = self.fmt.to_raw(min(bound, max(-bound, value)))
-        return max(self.signal.raw_min, min(self.signal.raw_max, raw))
+        # min(bound, max(-bound, value)), spelled out (the same choice on ties: it runs 7 times a period)
+        bound = self._bound  # type: ignore[attr-defined]
+        value = value if value > -bound else -bound
+        value = value if value < bound else bound
+        # QFormat.to_raw inline (the same operations): round half away from zero, saturate to the word
+        raw = math.floor(abs(value) * self._scale + 0.5)  # type: ignore[attr-defined]
+        raw = raw if value >= 0 else -raw
+        w_lo, w_hi, s_lo, s_hi = self._clamps  # type: ignore[attr-defined]
+        raw = w_hi if raw > w_hi else (w_lo if raw < w_lo else raw)  # the word
+        return s_hi if raw > s_hi else (s_lo if raw < s_lo else raw)  # the DBC range
 
 
 class _Delay:
@@ -154,6 +180,8 @@ class _Delay:
         self._fifo: deque[tuple[int, ...]] = deque()
 
     def push(self, value: tuple[int, ...]) -> tuple[int, ...]:
+        if not self.n:
+            return value
         if not self._fifo:
             self._fifo.extend([value] * self.n)
         self._fifo.append(value)
@@ -179,12 +207,16 @@ class Imu:
             raise ValueError("imu.noise_std must be >= 0")
         self.rng = rng
         self._delay = _Delay(settings.latency_periods)
+        self._noise = _Noise(rng, 4)
+        self._terms = list(zip(self.channels, self.bias.tolist(), self.std.tolist()))
 
     def sample(self, state: Sequence[float]) -> tuple[int, int, int, int]:
         """Measure the plant state ``[x, v, phi, phidot, psi, psidot]``."""
-        true = np.asarray(state, dtype=float)[2:6]
-        noisy = true + self.bias + self.std * self.rng.standard_normal(4)
-        raw = tuple(c.to_raw(float(v)) for c, v in zip(self.channels, noisy))
+        n = self._noise.next()
+        (c0, b0, s0), (c1, b1, s1), (c2, b2, s2), (c3, b3, s3) = self._terms
+        # true + bias + std * n, channel by channel (numpy's order: (true + bias) + (std * n))
+        raw = (c0.to_raw(float(state[2]) + b0 + s0 * n[0]), c1.to_raw(float(state[3]) + b1 + s1 * n[1]),
+               c2.to_raw(float(state[4]) + b2 + s2 * n[2]), c3.to_raw(float(state[5]) + b3 + s3 * n[3]))
         return self._delay.push(raw)  # type: ignore[return-value]
 
 
@@ -216,7 +248,8 @@ class Encoders:
         self.period_s = float(period_s)
         self.rng = rng
         self._delay = _Delay(settings.latency_periods)
-        self._prev: np.ndarray | None = None
+        self._prev: list[float] | None = None
+        self._noise = _Noise(rng, 3)
 
     @property
     def speed_lsb_radps(self) -> float:
@@ -229,15 +262,22 @@ class Encoders:
 
     def sample(self, angles_rad: Sequence[float], speeds_radps: Sequence[float]) -> tuple[int, int, int]:
         """Measure the wheels from their angles and (for ``C = 0``) true speeds."""
-        speeds = np.asarray(speeds_radps, dtype=float)
+        speeds = [float(v) for v in speeds_radps]
         if self.cpr:
-            now = self.counts(angles_rad)
+            cpr, two_pi = self.cpr, 2.0 * math.pi
+            # counts(): floor(theta C / 2 pi), on floats as numpy computed it
+            now = [_floor(float(a) * cpr / two_pi) for a in angles_rad]
             if self._prev is None:
-                self._prev = self.counts(np.asarray(angles_rad, dtype=float) - speeds * self.period_s)
-            speeds = (now - self._prev) * self.speed_lsb_radps
+                period = self.period_s
+                self._prev = [_floor((float(a) - w * period) * cpr / two_pi) for a, w in zip(angles_rad, speeds)]
+            lsb = self.speed_lsb_radps
+            speeds = [(a - b) * lsb for a, b in zip(now, self._prev)]
             self._prev = now
-        noisy = speeds + self.bias + self.std * self.rng.standard_normal(3)
-        raw = tuple(c.to_raw(float(v)) for c, v in zip(self.channels, noisy))
+        n = self._noise.next()
+        bias, std = self.bias, self.std
+        c0, c1, c2 = self.channels
+        raw = (c0.to_raw(speeds[0] + bias + std * n[0]), c1.to_raw(speeds[1] + bias + std * n[1]),
+               c2.to_raw(speeds[2] + bias + std * n[2]))
         return self._delay.push(raw)  # type: ignore[return-value]
 
 
@@ -278,11 +318,44 @@ class Sensors:
         PlantDiverged
             When a value the sensors read is inf or NaN: one line naming it, the simulated time and the flow.
         """
-        state, angles, speeds = plant.state, plant.wheel_angles_rad, plant.wheel_speeds_radps
+        imu, omega = self.sample_raw(plant)
+        return SensorFrame(imu, omega)
+
+    def sample_raw(self, plant: Any) -> tuple[tuple[int, int, int, int], tuple[int, int, int]]:
+        """:meth:`sample` as the tuple ``(imu, omega)``, for the lockstep loop (no frame object per period)."""
+        state, angles, speeds = _plain(plant.state), _plain(plant.wheel_angles_rad), _plain(plant.wheel_speeds_radps)
         # one sum per period on the hot path: it is finite unless some value is inf or NaN (or near 1e308)
-        if not math.isfinite(float(np.sum(state)) + float(np.sum(speeds)) + float(np.sum(angles))):
+        if not math.isfinite(sum(state) + sum(speeds) + sum(angles)):
             _diverged(plant, state, angles, speeds)
-        return SensorFrame(self.imu.sample(state), self.encoders.sample(angles, speeds))
+        return self.imu.sample(state), self.encoders.sample(angles, speeds)
+
+
+class _Noise:
+    """A sensor's standard normal draws, ``width`` per period, taken from its generator in blocks."""
+
+    def __init__(self, rng: np.random.Generator, width: int) -> None:
+        self.rng, self.width = rng, width
+        self._block: list[float] = []
+        self._at = 0
+
+    def next(self) -> list[float]:
+        """The ``width`` draws of this period (what ``rng.standard_normal(width)`` would give now)."""
+        if self._at >= len(self._block):
+            self._block = self.rng.standard_normal(self.width * NOISE_BLOCK_PERIODS).tolist()
+            self._at = 0
+        at = self._at
+        self._at = at + self.width
+        return self._block[at:at + self.width]
+
+
+def _floor(x: float) -> float:
+    """``numpy.floor`` of one float (inf and NaN stay as they are)."""
+    return float(math.floor(x)) if math.isfinite(x) else x
+
+
+def _plain(values: Any) -> list[float]:
+    """Python floats of a numpy array (exact) or of any sequence of numbers."""
+    return values.tolist() if isinstance(values, np.ndarray) else [float(v) for v in values]
 
 
 def _diverged(plant: Any, state: np.ndarray, angles: Any, speeds: Any) -> None:

@@ -11,6 +11,12 @@ every transport, bit for bit.
 
 Before the first step the harness sends the set-point and reads the STATUS
 that answers it: a firmware built from another design is refused.
+
+A run without faults goes through :func:`_plain_steps`, the lean loop (no
+message dicts, the structs of the DBC applied directly); :func:`_steps` is
+the general loop, which the fault layer needs (it rewrites the messages) and
+which stays as the reference: both give the same run, frame for frame
+(tests/test_lockstep_lean.py).
 """
 from __future__ import annotations
 
@@ -29,7 +35,7 @@ from hil.links.link import Link, LinkError, Msg
 from hil.robot.plant import HIL_SUBSTEPS, Plant, params_from_design
 from hil.results.recorder import Recorder
 from hil.robot.scenario import Scenario
-from hil.robot.sensors import Channel, Sensors
+from hil.robot.sensors import IMU_SIGNALS, WHEEL_SIGNALS, Channel, Sensors
 from hil.links.wire_codec import Wire
 
 HANDSHAKE_TIMEOUT_S = 2.0
@@ -174,7 +180,8 @@ class Hold:
 def run_lockstep(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire, recorder: Recorder,
                  allow_hash_mismatch: bool = False,
                  progress: Callable[[int, int], None] | None = None, out: RunOutcome | None = None,
-                 far_end: Any = None, answer_timeout_s: float = ANSWER_TIMEOUT_S) -> RunOutcome:
+                 far_end: Any = None, answer_timeout_s: float = ANSWER_TIMEOUT_S,
+                 reference_loop: bool = False) -> RunOutcome:
     """Run ``scenario`` against the firmware behind ``link``, one step at a time.
 
     Every row and message is handed to ``recorder`` as it happens, so a run
@@ -190,6 +197,8 @@ def run_lockstep(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
     A scenario with ``[[faults]]`` runs through :class:`hil.faults.injector.Injector`,
     which needs ``far_end`` (:class:`hil.faults.firmware_faults.FarEnd`)
     to kill and restart the firmware and to load the bit-true model.
+    ``reference_loop`` runs a scenario without faults through the general
+    loop instead of the lean one (the same run; for the tests that say so).
 
     Raises
     ------
@@ -215,9 +224,10 @@ def run_lockstep(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
         else:
             port = Plain(link, wire, recorder, answer_timeout_s)
         with contextlib.closing(port):
+            steps = _plain_steps if isinstance(port, Plain) and not reference_loop else _steps
             try:
-                _steps(scenario, wire, plant, sensors, port, out, hold, recorder, setpoint_raw, v_raw, ts, tau_lsb,
-                       n_steps, progress, max(2, math.ceil(MAX_SILENCE_S / answer_timeout_s)), answer_timeout_s)
+                steps(scenario, wire, plant, sensors, port, out, hold, recorder, setpoint_raw, v_raw, ts, tau_lsb,
+                      n_steps, progress, max(2, math.ceil(MAX_SILENCE_S / answer_timeout_s)), answer_timeout_s)
             finally:  # also for a run that stopped early: what it measured so far
                 out.fault_metrics = port.metrics(out)
     return out
@@ -269,6 +279,95 @@ def _steps(scenario: Scenario, wire: Wire, plant: Plant, sensors: Sensors, port:
         port.book(k, torque, tau, out.status, plant.state)
         recorder.row(t, plant.state, tau, scenario.setpoint(t), state, reason)
         plant.step(tau, ts)
+        out.steps_done = k + 1
+        if progress:
+            progress(k + 1, n_steps)
+
+
+def _plain_steps(scenario: Scenario, wire: Wire, plant: Plant, sensors: Sensors, port: "Plain", out: RunOutcome,
+                 hold: Hold, recorder: Recorder, setpoint_raw: Callable[[float], int], v_raw: int, ts: float,
+                 tau_lsb: float, n_steps: int, progress: Callable[[int, int], None] | None, max_in_row: int,
+                 answer_timeout_s: float) -> None:
+    """:func:`_steps` for a run without faults, lean: the same frames in the same order, the same rows.
+
+    Step k: SETPOINT when the set-point's raw value changes, IMU, WHEELS(STEP = k), SYNC(STEP = k) where the
+    wire has it (:func:`step_messages`), then the firmware's frames until the TORQUE answering k (:func:`collect`).
+    """
+    link, monotonic = port.link, time.monotonic
+    send, recv, message = link.send, link.recv, recorder.message
+    by_name, by_id, firmware_ids = wire.by_name, wire.by_id, wire.firmware_ids
+    imu_id, wheels_id, setpoint_id = by_name["IMU"].can_id, by_name["WHEELS"].can_id, by_name["SETPOINT"].can_id
+    enc_imu = by_name["IMU"].encoder_for(IMU_SIGNALS)
+    enc_wheels = by_name["WHEELS"].encoder_for(WHEEL_SIGNALS + ("STEP",))
+    enc_setpoint = by_name["SETPOINT"].encoder_for(("V_REF", "MODE"))
+    sync = by_name.get("SYNC")
+    enc_sync = sync.encoder_for(("STEP",)) if sync is not None else None
+    torque_c = by_name["TORQUE"]
+    torque_id = torque_c.can_id
+    i_tau = tuple(torque_c.signals.index(n) for n in ("TAU1", "TAU2", "TAU3"))
+    i_step = torque_c.signals.index("STEP")
+    setpoint, sample, row, step = scenario.setpoint, sensors.sample_raw, recorder.row, plant.step
+    timeout = port.timeout
+    status_seen, state, reason = None, "INIT", ""
+    in_row = 0
+    for k in range(n_steps):
+        t = k * ts
+        v_ref = setpoint(t)
+        want_raw = setpoint_raw(v_ref)
+        frames = []
+        if want_raw != v_raw:
+            v_raw = want_raw
+            frames.append((setpoint_id, enc_setpoint(v_raw, 0)))
+        imu, omega = sample(plant)
+        k16 = k & 0xFFFF
+        frames.append((imu_id, enc_imu(*imu)))
+        frames.append((wheels_id, enc_wheels(omega[0], omega[1], omega[2], k16)))
+        if enc_sync is not None:
+            frames.append((sync.can_id, enc_sync(k16)))  # type: ignore[union-attr]  # the clock: runs step k's period
+        for can_id, data in frames:
+            message(can_id, data, True, t)
+            send(can_id, data)
+        # collect(): the firmware's frames until the TORQUE answering step k, or the timeout
+        step_bytes = k16.to_bytes(2, "little")
+        deadline = monotonic() + timeout
+        torque = None
+        while True:
+            left = deadline - monotonic()
+            m = recv(left) if left > 0 else None
+            if m is None:
+                break
+            can_id, data = m
+            message(can_id, data, False, t)
+            c = by_id.get(can_id)
+            if c is None or can_id not in firmware_ids or len(data) != c.dlc:  # Wire.decode_answer's test
+                out.foreign_frames += 1
+            elif can_id == torque_id:
+                raw = c.packer.unpack(data)
+                if raw[i_step] == k16 and torque is None:
+                    torque = raw
+                else:
+                    out.late_answers += 1  # booked, not acted on
+            else:
+                out.note(c.name, c.decode(data))
+            if can_id == torque_id and data[6:8] == step_bytes:  # TORQUE.STEP: bytes 6..7 (designer/wire.py)
+                break
+        if torque is None:
+            out.missed_steps += 1
+            in_row += 1
+            if in_row >= max_in_row:
+                raise HilError(f"the firmware did not answer {in_row} steps in a row, from step "
+                               f"{k - in_row + 1} (t = {(k - in_row + 1) * ts:.3f} s), "
+                               f"{answer_timeout_s:g} s each")
+            tau = hold.apply(None)
+        else:
+            in_row = 0
+            tau = hold.apply(np.array([torque[i_tau[0]], torque[i_tau[1]], torque[i_tau[2]]], dtype=float) * tau_lsb)
+        if out.status is not status_seen:
+            status_seen = out.status
+            state = STATES[status_seen.get("STATE", 0)] if status_seen else "INIT"
+            reason = REASONS[status_seen.get("REASON", 0)] if status_seen else ""
+        row(t, plant.state, tau, v_ref, state, reason)
+        step(tau, ts)
         out.steps_done = k + 1
         if progress:
             progress(k + 1, n_steps)

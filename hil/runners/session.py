@@ -1,6 +1,9 @@
 """One HIL run end to end: firmware, transport, lockstep run, results folder.
 
-``pipebot hil`` and ``pipebot reproduce`` both go through :func:`run`.
+``pipebot hil`` and ``pipebot reproduce`` both go through :func:`run`. A sil run
+in lockstep without faults goes through the batched C loop
+(:mod:`hil.runners.sil_fast`), which writes the Python loop's run folder;
+``TransportOptions.sil_python_loop`` keeps it on the Python loop (the reference).
 """
 from __future__ import annotations
 
@@ -26,6 +29,7 @@ from hil.runners.interrupt import Interrupted
 from hil.results.metrics import Trajectory, compute, evaluate
 from hil.results.plots import FigureWorker, fig4
 from hil.runners.realtime import run_realtime
+from hil.runners.sil_fast import run_sil_batch
 from hil.results.recorder import Recorder
 from hil.results.report import write_junit, write_metrics
 from hil.robot.scenario import Scenario
@@ -51,6 +55,7 @@ class TransportOptions:
     mode: str = "lockstep"              # or "realtime": the firmware on its own clock
     core: str = "cortex-m3"             # pil: the emulated microcontroller (or cortex-m4)
     answer_timeout_s: float = ANSWER_TIMEOUT_S  # lockstep: wait for a step's answer before it counts as missed
+    sil_python_loop: bool = False       # sil lockstep: the Python loop, not the C loop (the same run; the reference)
 
 
 @dataclass
@@ -257,6 +262,10 @@ def run(doc: dict[str, Any], scenario: Scenario, art: Artifacts, opts: Transport
                     if opts.mode == "realtime":
                         run_realtime(doc, scenario, link, wire, recorder, allow_hash_mismatch, show,
                                      out=outcome, timing=timing)
+                    elif (opts.transport == "sil" and not opts.sil_python_loop
+                          and run_sil_batch(doc, scenario, art, wire, recorder, outcome)):
+                        if show:
+                            show(outcome.steps_done, n_steps)
                     else:
                         run_lockstep(doc, scenario, link, wire, recorder, allow_hash_mismatch, show, out=outcome,
                                      far_end=FarEnd(opts, art, wire, folder, extras) if scenario.faults else None,
