@@ -10,10 +10,11 @@ import sys
 
 from designer import __version__
 from pipebot.commands import (build, can_hub, config_doc, design, faults, generate, hil, presets, report, reproduce,
-                              scenarios, vcan)
+                              scenarios, sweep, vcan)
 from designer.errors import UserError
 
-COMMANDS = (reproduce, faults, report, design, generate, build, hil, can_hub, vcan, presets, scenarios, config_doc)
+COMMANDS = (reproduce, faults, report, design, generate, build, hil, sweep, can_hub, vcan, presets, scenarios,
+            config_doc)
 
 # The exit status of a user error.
 USAGE_ERROR = 2

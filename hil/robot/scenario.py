@@ -26,6 +26,10 @@ A scenario is a TOML file (the built-in ones are ``hil/robot/scenarios/*.toml``;
     bias_radps = 0.0
     latency_periods = 0
 
+    [plant]                           # optional: the true robot, where it differs from the design's
+    mass_kg = 2.5                     # also Iyy_kgm2, Izz_kgm2, arm_length_m, wheel_radius_m, diameter_m,
+                                      # water_density_kgpm3, drag_coefficient, frontal_area_m2 (PLANT_BOUNDS)
+
     [metrics]                         # optional: hil.results.metrics.MetricOptions
     v_band_pct = 2.0                  # velocity band, % of the step
     angle_tol_deg = 0.5               # angle settling tolerance
@@ -48,6 +52,12 @@ A scenario is a TOML file (the built-in ones are ``hil/robot/scenarios/*.toml``;
     start_s = 0.5
     end_s = 0.6
 
+``[plant]`` changes only the simulated robot: the firmware keeps the gains of the design it was built from,
+so a sweep can ask how one fixed K copes with a heavier robot or another pipe (:meth:`Scenario.params`; the
+arm must still reach the wall, ``RobotParams.from_config``'s rule, else one line naming ``plant.diameter_m``).
+:func:`load` takes ``overrides`` (``{"initial.phi_deg": 12.5}``: ``pipebot hil --set``), applied to the
+parsed TOML before it is validated, so an override is checked like the file.
+
 The metrics are defined precisely in :mod:`hil.results.metrics`. The built-in
 ``paper-1`` to ``paper-3`` are Table 4's iterations with Section 5's claims
 as checks: the velocity within 2 % of V_d for good in under 0.5 s
@@ -65,13 +75,16 @@ folder made from it goes through :func:`hil.results.run_folder.safe_slug`.
 from __future__ import annotations
 
 import bisect
+import copy
 import difflib
 import functools
 import importlib.resources
+import json
 import math
+import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -101,6 +114,16 @@ MAX_CHECKS = 256
 MAX_SEED = 2**64 - 1
 INITIAL_BOUNDS = {"phi_deg": 180.0, "psi_deg": 180.0, "phidot_radps": 100.0, "psidot_radps": 100.0, "v_mps": 10.0}
 """|initial value| at most: a half turn, 5 times the rate design range, the flow bound; the plant stays finite there."""
+PLANT_BOUNDS = {"mass_kg": ("kg", 1000.0, "mass m"), "Iyy_kgm2": ("kg*m^2", 100.0, "moment of inertia about y"),
+                "Izz_kgm2": ("kg*m^2", 100.0, "moment of inertia about z"), "arm_length_m": ("m", 10.0, "arm length L_a"),
+                "wheel_radius_m": ("m", 10.0, "wheel radius R"), "diameter_m": ("m", 20.0, "pipe diameter D"),
+                "water_density_kgpm3": ("kg/m^3", 20000.0, "rho in eq. (1)"),
+                "drag_coefficient": ("", 100.0, "C_d in eq. (1)"), "frontal_area_m2": ("m^2", 100.0, "A in eq. (1)")}
+"""``[plant]`` keys: unit, upper bound, meaning. Each is > 0 (the drag terms >= 0) and at most the bound: 400 times
+Table 1's robot and 50 times the paper's pipe, beyond any in-pipe robot, so the plant stays finite."""
+_PLANT_ZERO_OK = ("drag_coefficient", "frontal_area_m2")
+MAX_OVERRIDES = 1000
+"""Key paths one load may override (``pipebot hil --set``; a sweep sets a few)."""
 
 
 class ScenarioError(UserError, ValueError):
@@ -133,6 +156,7 @@ class Scenario:
     checks: tuple[Check, ...] = ()
     source: str = ""
     faults: FaultPlan = field(default_factory=FaultPlan)  # hil/faults/spec.py: [[faults]] and [actuators]
+    plant: tuple[tuple[str, float], ...] = ()  # [plant]: (RobotParams field, value), the true robot's overrides
 
     def setpoint(self, t_s: float) -> float:
         """``V_d(t)``: the last profile step at or before ``t_s`` (held), m/s; O(log n) per call."""
@@ -151,10 +175,35 @@ class Scenario:
                          math.radians(i.psi_deg), i.psidot_radps])
 
     def params(self, base: RobotParams) -> RobotParams:
-        """The design's robot parameters, with this scenario's flow velocity if it sets one."""
-        if self.flow_velocity_mps is None:
+        """The simulated robot: the design's parameters with this scenario's ``[plant]`` and flow velocity.
+
+        Parameters
+        ----------
+        base : RobotParams
+            The robot the design was made for (``hil.robot.plant.params_from_design``).
+
+        Returns
+        -------
+        RobotParams
+
+        Raises
+        ------
+        ScenarioError
+            The arm cannot reach the wall of the pipe (``L_a cos(theta) + R = D/2`` needs
+            ``0 < D/2 - R <= L_a``, as ``RobotParams.from_config`` requires of a design).
+        """
+        changes: dict[str, float] = dict(self.plant)
+        if self.flow_velocity_mps is not None:
+            changes["flow_velocity_mps"] = self.flow_velocity_mps
+        if not changes:
             return base
-        return replace(base, flow_velocity_mps=self.flow_velocity_mps)
+        p = replace(base, **changes)
+        if not 0.0 < p.diameter_m / 2.0 - p.wheel_radius_m <= p.arm_length_m:
+            raise ScenarioError(
+                f"plant.diameter_m: an arm of {p.arm_length_m:g} m with wheels of radius {p.wheel_radius_m:g} m "
+                f"fits pipes from {2 * p.wheel_radius_m:g} to {2 * (p.arm_length_m + p.wheel_radius_m):g} m, "
+                f"got {p.diameter_m:g} m")
+        return p
 
     def periods(self, period_s: float) -> int:
         """Number of control periods in ``duration_s``.
@@ -215,6 +264,10 @@ KEY_DOCS: tuple[KeyDoc, ...] = (
            f"-{_d(MAX_SENSOR_ERROR)} to {_d(MAX_SENSOR_ERROR)}", "offset on each wheel speed"),
     KeyDoc("sensors.encoders.latency_periods", "int", "control period", str(_ENC.latency_periods), _LATENCY,
            "delay of every wheel-speed reading"),
+    *(KeyDoc(f"plant.{k}", "float", unit, "the design's",
+             f"{'>= 0' if k in _PLANT_ZERO_OK else '> 0'}, at most {_d(hi)}",
+             f"the simulated robot's {what}; the firmware keeps the design's gains")
+      for k, (unit, hi, what) in PLANT_BOUNDS.items()),
     KeyDoc("metrics.v_band_pct", "float", "%", _d(_MET.v_band_pct), "> 0", "velocity band, % of the step"),
     KeyDoc("metrics.angle_tol_deg", "float", "deg", _d(_MET.angle_tol_deg), "> 0", "angle settling tolerance"),
     KeyDoc("metrics.after_s", "float", "s", _d(_MET.after_s), ">= 0", "start of the `*_max_after_deg` metrics"),
@@ -234,11 +287,13 @@ KEY_DOCS: tuple[KeyDoc, ...] = (
 """Every key of a scenario outside ``[[faults]]`` and ``[actuators]`` (those: :data:`hil.faults.spec.KEY_DOCS`)."""
 
 
-def _keys_in(table: str) -> list[str]:
-    """The keys :data:`KEY_DOCS` gives table ``table`` ("" for the top level, "checks[]" for a check)."""
+@functools.lru_cache(maxsize=None)
+def _keys_in(table: str) -> tuple[str, ...]:
+    """The keys :data:`KEY_DOCS` gives table ``table`` ("" for the top level, "checks[]" for a check); cached:
+    a sweep validates thousands of scenarios."""
     prefix = f"{table}." if table else ""
     names = [k.key[len(prefix):].split(".")[0].removesuffix("[]") for k in KEY_DOCS if k.key.startswith(prefix)]
-    return list(dict.fromkeys(names))
+    return tuple(dict.fromkeys(names))
 
 
 # --- loading ---------------------------------------------------------------
@@ -259,8 +314,25 @@ def builtin_text(name: str) -> str:
     return importlib.resources.files(PACKAGE).joinpath(FOLDER, f"{name}.toml").read_text()
 
 
-def load(name_or_path: str | Path) -> Scenario:
-    """A built-in scenario by name, or a scenario file by path."""
+def load(name_or_path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """A built-in scenario by name, or a scenario file by path.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+    overrides : mapping of str to value, optional
+        Key paths (``"initial.phi_deg"``, ``"sensors.imu.noise_std"``, ``"sensors.imu.bias[2]"``) and the
+        values set there in the parsed TOML before it is validated (:func:`set_key`).
+
+    Raises
+    ------
+    ScenarioError
+        One line naming the file or the key.
+    """
+    if overrides:
+        text, source = source_text(name_or_path)
+        return parse_validated(text, source, lambda raw, src: validate(with_overrides(raw, overrides), src),
+                               ScenarioError)
     text = str(name_or_path)
     if text in builtin_names():
         resource = importlib.resources.files(PACKAGE).joinpath(FOLDER, f"{text}.toml")
@@ -276,6 +348,100 @@ def load(name_or_path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: no such scenario file")
     raise ScenarioError(f"scenario {shown(text)} does not exist{_suggest(text, builtin_names())}; "
                         f"choose one of: {', '.join(builtin_names())}, or give a .toml file")
+
+
+def source_text(name_or_path: str | Path) -> tuple[str, str]:
+    """The TOML text of a built-in scenario or a scenario file, and the name messages give it."""
+    text = str(name_or_path)
+    if text in builtin_names():
+        return builtin_text(text), f"scenario {text}"
+    path = Path(text)
+    try:
+        there = path.exists() or path.is_symlink()
+    except (OSError, ValueError):  # a name too long for the file system: read_text says so in one line
+        there = True
+    if not there and path.suffix != ".toml" and len(path.parts) == 1:
+        raise ScenarioError(f"scenario {shown(text)} does not exist{_suggest(text, builtin_names())}; "
+                            f"choose one of: {', '.join(builtin_names())}, or give a .toml file")
+    return read_text(path, "scenario file", ScenarioError, MAX_FILE_BYTES), str(path)
+
+
+def set_key(raw: dict[str, Any], key: str, value: Any) -> None:
+    """Set dotted ``key`` (a last part may index a list: ``sensors.imu.bias[2]``) in parsed TOML ``raw``.
+
+    Tables on the way are made, or copied (so a table ``raw`` shares with another dict is not changed, nor
+    an indexed list); an unknown key is left to :func:`validate`, which names it.
+
+    Raises
+    ------
+    ScenarioError
+        A malformed path, a path through a value that is not a table, an index out of its list.
+    """
+    parts = key.split(".")
+    if not key or any(not p for p in parts) or len(parts) > 4:
+        raise ScenarioError(f"{shown(key)}: not a key path (such as initial.phi_deg or sensors.imu.bias[2])")
+    table: Any = raw
+    for k, part in enumerate(parts[:-1]):
+        inner = table.get(part, {})
+        if not isinstance(inner, dict):
+            raise ScenarioError(f"{'.'.join(parts[:k + 1])}: is not a table, cannot set {key}")
+        table[part] = inner = dict(inner)  # copied on the way: the caller's tables are not changed
+        table = inner
+    last = parts[-1]
+    name, bracket, index = last.partition("[")
+    if not bracket:
+        table[last] = value
+        return
+    if not index.endswith("]") or not index[:-1].isdigit():
+        raise ScenarioError(f"{shown(key)}: an index is [0], [1], ...")
+    i = int(index[:-1])
+    if name not in table:  # a list a scenario may leave out: the sensors' 4 channels
+        table[name] = [0.0] * 4 if key.startswith("sensors.imu.") else []
+    items = table[name]
+    if not isinstance(items, list) or i >= len(items):
+        raise ScenarioError(f"{shown(key)}: {'.'.join(parts[:-1] + [name])} has no element {i}")
+    table[name] = items = list(items)
+    items[i] = value
+
+
+def parse_assignment(item: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` of ``pipebot hil --set``: VALUE is a TOML value (``12.5``, ``[0.001, 0, 0, 0]``, ``"text"``);
+    a bare word that is not one is taken as a string."""
+    key, sep, text = item.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ScenarioError(f"--set {shown(item)}: expected KEY=VALUE, such as initial.phi_deg=12.5")
+    try:
+        value = tomllib.loads(f"v = {text.strip()}")["v"]
+    except (tomllib.TOMLDecodeError, ValueError, RecursionError):
+        value = text.strip()
+    return key, value
+
+
+def format_assignment(key: str, value: Any) -> str:
+    """``KEY=VALUE`` that :func:`parse_assignment` reads back to the same value, bit for bit
+    (``repr`` of a float round-trips, and is valid TOML for every finite float)."""
+    def toml(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, float):
+            return repr(v)
+        if isinstance(v, int):
+            return str(v)
+        if isinstance(v, (list, tuple)):
+            return "[" + ",".join(toml(x) for x in v) + "]"
+        return json.dumps(str(v))  # a TOML basic string
+    return f"{key}={toml(value)}"
+
+
+def with_overrides(raw: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """A copy of parsed TOML ``raw`` with each ``key path -> value`` of ``overrides`` set (:func:`set_key`)."""
+    if len(overrides) > MAX_OVERRIDES:
+        raise ScenarioError(f"{len(overrides)} overrides, at most {MAX_OVERRIDES}")
+    out = dict(raw)  # set_key copies each table on a key's path: ``raw`` is left as it was
+    for key, value in overrides.items():
+        set_key(out, key, copy.deepcopy(value))
+    return out
 
 
 def parse(text: str, source: str) -> Scenario:
@@ -310,6 +476,7 @@ def validate(raw: dict[str, Any], source: str = "") -> Scenario:
         checks=_checks(raw.get("checks", [])),
         faults=_faults(raw, duration),
         source=source,
+        plant=_plant(_table("plant", raw.get("plant", {}))),
     )
 
 
@@ -320,6 +487,21 @@ def _faults(raw: dict[str, Any], duration: float) -> FaultPlan:
         return parse_faults(raw.get("faults", []), raw.get("actuators", {}), duration)
     except FaultSpecError as exc:
         raise ScenarioError(str(exc)) from None
+
+
+def _plant(raw: dict[str, Any]) -> tuple[tuple[str, float], ...]:
+    _known("plant", raw, _keys_in("plant"))
+    out = []
+    for k in PLANT_BOUNDS:  # in a fixed order: the same table gives the same Scenario
+        if k not in raw:
+            continue
+        x = _number(f"plant.{k}", raw[k])
+        hi = PLANT_BOUNDS[k][1]
+        if not (0.0 <= x if k in _PLANT_ZERO_OK else 0.0 < x) or x > hi:
+            low = ">= 0" if k in _PLANT_ZERO_OK else "> 0"
+            raise ScenarioError(f"plant.{k}: must be {low} and at most {hi:g}, got {x!r}")
+        out.append((k, x))
+    return tuple(out)
 
 
 def _profile(value: Any, duration: float) -> tuple[tuple[float, float], ...]:

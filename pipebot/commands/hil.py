@@ -53,6 +53,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                        epilog=EXIT_STATUSES, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default="paper-3", help="built-in name (paper-1..3, or a fault scenario: see `pipebot faults`) or a TOML file "
                         "(default paper-3)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+                   help="set a scenario key before it is validated (repeatable): initial.phi_deg=12.5, "
+                        "sensors.seed=7, plant.diameter_m=0.35, sensors.imu.noise_std=[0.001,0,0,0]")
     p.add_argument("--transport", choices=("sil", "serial", "can", "pil"), default="sil",
                    help="pil: the Cortex-M image in QEMU over its emulated UART")
     p.add_argument("--core", choices=("cortex-m3", "cortex-m4"), default="cortex-m3", help="pil: the microcontroller")
@@ -115,9 +118,15 @@ def _run(args: argparse.Namespace, figures: FigureWorker | None, plot: bool) -> 
 
     from hil.robot import scenario as scenarios
 
-    # a bad scenario (and too few or too many steps) is told before the harness is imported or anything written
-    sc = scenarios.load(args.scenario)
+    # a bad scenario (and too few or too many steps, a pipe the arm cannot reach) is told before the harness is
+    # imported or anything written
+    overrides = dict(scenarios.parse_assignment(item) for item in getattr(args, "overrides", []))
+    sc = scenarios.load(args.scenario, overrides)
     sc.periods(1.0 / float(doc["sampled"]["rate_hz"]))
+    if sc.plant:
+        from hil.robot.plant import params_from_design
+
+        sc.params(params_from_design(doc))
 
     from designer.firmware_build import build_firmware
     from hil.results.run_folder import default_run_folder

@@ -1,0 +1,374 @@
+"""SPEC.toml: what a sweep varies, over which scenario and design.
+
+::
+
+    name = "roa"                        # required: 1 to 64 printable characters
+    description = "..."                 # optional, one line
+    scenario = "paper-3"                # required: a built-in scenario or a .toml file (relative to the spec)
+    engine = "batch"                    # optional: batch (default), float, sil, serial, can, pil
+
+    [design]                            # optional: the built-in preset "paper" by default
+    preset = "paper"                    # or config = "my.toml" (relative to the spec)
+    discrete = false                    # K by dlqr at the control rate (pipebot design --discrete)
+
+    [fixed]                             # optional: key paths set in every run
+    "scenario.duration_s" = 1.0
+
+    [[grid]]                            # any number: their cartesian product
+    key = "scenario.initial.phi_deg"    # scenario.<key path> or config.<section>.<key>
+    linspace = [-40.0, 40.0, 41]        # start, stop, count; or values = [...]
+
+    [monte_carlo]                       # optional: draws, each crossed with every grid point
+    draws = 1000
+    seed = 1                            # the draws' and each draw's sensor seed's source
+    sensor_seed = "per-draw"            # or "base": every draw keeps the scenario's sensors.seed
+    [[monte_carlo.param]]
+    key = "scenario.plant.mass_kg"
+    dist = "truncnormal"                # uniform (low, high), normal (mean, std), truncnormal (all four)
+    mean = 2.23
+    std = 0.0372
+    low = 2.119
+    high = 2.341
+    why = "..."                         # optional: the tolerance's source
+
+A key path names a scenario key (``scenario.initial.phi_deg``, ``scenario.plant.diameter_m``,
+``scenario.sensors.imu.bias[2]``: one element of a list) or a design config key (``config.pipe.diameter_m``,
+``config.control.rate_hz``): a ``config.*`` parameter makes one design per distinct value set
+(hil/sweep/plan.py). The values themselves are checked by the scenario's and the config's own validators,
+run by run; here every count and number is bounded. A bad spec is one :class:`SpecError` line naming the key.
+"""
+from __future__ import annotations
+
+import difflib
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from designer import config as _config
+from designer.errors import UserError, shown
+from designer.tomlfile import parse_validated, read_text
+from hil.robot import scenario as _scenario
+
+ENGINES = ("batch", "float", "sil", "serial", "can", "pil")
+DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"), "truncnormal": ("mean", "std", "low", "high")}
+SENSOR_SEEDS = ("per-draw", "base")
+MAX_RUNS = 1_000_000
+"""Runs one sweep may hold: 10^6 runs of paper-3 (2,000 steps) is a day of batched sil on two cores."""
+MAX_POINTS = 100_000  # values of one grid parameter
+MAX_PARAMS = 32       # grid and Monte Carlo parameters together
+MAX_FILE_BYTES = 2**20
+MAX_SEED = 2**64 - 1
+MAX_ABS_VALUE = 1e9   # any number in a spec; each key's own bound is its validator's
+SCENARIO_PREFIX, CONFIG_PREFIX = "scenario.", "config."
+_INDEX = re.compile(r"^(.*)\[(\d{1,2})\]$")
+
+
+class SpecError(UserError, ValueError):
+    """A sweep spec is missing, unreadable or invalid; the message names the key."""
+
+
+@dataclass(frozen=True)
+class Grid:
+    """One grid parameter: a key path and its values, in order."""
+
+    key: str
+    values: tuple[Any, ...]
+
+
+@dataclass(frozen=True)
+class Draw:
+    """One Monte Carlo parameter: a key path, its distribution and that distribution's arguments."""
+
+    key: str
+    dist: str
+    args: tuple[tuple[str, float], ...]
+    why: str = ""
+
+    def arg(self, name: str) -> float:
+        return dict(self.args)[name]
+
+
+@dataclass(frozen=True)
+class MonteCarlo:
+    """``draws`` draws of every :class:`Draw` from one seeded generator (hil/sweep/plan.py)."""
+
+    draws: int
+    seed: int
+    params: tuple[Draw, ...]
+    sensor_seed: str = "per-draw"
+
+
+@dataclass(frozen=True)
+class Spec:
+    """A validated sweep spec (see the module docstring for the file)."""
+
+    name: str
+    scenario: str
+    description: str = ""
+    engine: str = "batch"
+    preset: str | None = "paper"
+    config_path: str | None = None
+    discrete: bool = False
+    fixed: tuple[tuple[str, Any], ...] = ()
+    grids: tuple[Grid, ...] = ()
+    monte_carlo: MonteCarlo | None = None
+    source: str = ""
+
+    @property
+    def keys(self) -> list[str]:
+        """The swept key paths: the grids', then the draws'."""
+        return [g.key for g in self.grids] + [d.key for d in (self.monte_carlo.params if self.monte_carlo else ())]
+
+    @property
+    def n_runs(self) -> int:
+        n = math.prod(len(g.values) for g in self.grids)
+        return n * (self.monte_carlo.draws if self.monte_carlo else 1)
+
+
+# --- loading -------------------------------------------------------------------
+
+def builtin_names() -> list[str]:
+    """Names of the built-in specs (hil/sweep/specs/*.toml)."""
+    return sorted(p.stem for p in _specs_dir().glob("*.toml"))
+
+
+def _specs_dir() -> Path:
+    return Path(__file__).resolve().parent / "specs"
+
+
+def load(name_or_path: str | Path) -> Spec:
+    """A built-in spec by name, or a spec file by path; paths inside a file are relative to its folder."""
+    text = str(name_or_path)
+    if text in builtin_names():
+        path = _specs_dir() / f"{text}.toml"
+        return parse(path.read_text(), f"spec {text}", path.parent)
+    path = Path(text)
+    if path.suffix != ".toml" and len(path.parts) == 1 and not path.exists():
+        close = difflib.get_close_matches(text, builtin_names(), n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise SpecError(f"sweep spec {shown(text)} does not exist{hint}; choose one of: "
+                        f"{', '.join(builtin_names())}, or give a .toml file")
+    return parse(read_text(path, "sweep spec", SpecError, MAX_FILE_BYTES), str(path), path.resolve().parent)
+
+
+def parse(text: str, source: str, folder: Path | None = None) -> Spec:
+    """Parse and validate spec TOML text; ``folder`` resolves its relative paths (default: the working folder)."""
+    return parse_validated(text, source, lambda raw, src: validate(raw, src, folder), SpecError)
+
+
+def validate(raw: dict[str, Any], source: str = "", folder: Path | None = None) -> Spec:
+    """Check a parsed spec; raise :class:`SpecError` naming the first bad key."""
+    _known("", raw, ("name", "description", "scenario", "engine", "design", "fixed", "grid", "monte_carlo"))
+    name = _text("name", _required("name", raw), 64, printable=True)
+    scenario = _resolve(_text("scenario", _required("scenario", raw), 4096), folder, builtin=True)
+    engine = _text("engine", raw.get("engine", "batch"), 16)
+    if engine not in ENGINES:
+        raise SpecError(f"engine: must be one of {', '.join(ENGINES)}, got {shown(engine)}")
+    design = _table("design", raw.get("design", {}))
+    _known("design", design, ("preset", "config", "discrete"))
+    if "preset" in design and "config" in design:
+        raise SpecError("design: give preset or config, not both")
+    preset = None
+    config_path = None
+    if "config" in design:
+        config_path = _resolve(_text("design.config", design["config"], 4096), folder)
+    else:
+        preset = _text("design.preset", design.get("preset", "paper"), 64)
+        if preset not in _config.preset_names():
+            raise SpecError(f"design.preset: {shown(preset)} is not a preset; choose one of "
+                            f"{', '.join(_config.preset_names())}")
+    discrete = design.get("discrete", False)
+    if not isinstance(discrete, bool):
+        raise SpecError(f"design.discrete: must be true or false, got {shown(discrete)}")
+    fixed_raw = _table("fixed", raw.get("fixed", {}))
+    if len(fixed_raw) > _scenario.MAX_OVERRIDES // 2:
+        raise SpecError(f"fixed: {len(fixed_raw)} keys, at most {_scenario.MAX_OVERRIDES // 2}")
+    fixed = tuple((key_path(f"fixed.{k}", k), _value(f"fixed.{k}", v)) for k, v in fixed_raw.items())
+    grids = _grids(raw.get("grid", []))
+    mc = _monte_carlo(raw["monte_carlo"]) if "monte_carlo" in raw else None
+    keys = [g.key for g in grids] + [d.key for d in (mc.params if mc else ())]
+    if len(keys) > MAX_PARAMS:
+        raise SpecError(f"grid, monte_carlo.param: {len(keys)} parameters, at most {MAX_PARAMS}")
+    for k in keys:
+        if keys.count(k) > 1:
+            raise SpecError(f"{k}: swept twice (once in grid or monte_carlo.param)")
+        if k in dict(fixed):
+            raise SpecError(f"{k}: both fixed and swept")
+    spec = Spec(name=name, scenario=scenario, description=_text("description", raw.get("description", ""), 2000),
+                engine=engine, preset=preset, config_path=config_path, discrete=discrete, fixed=fixed,
+                grids=grids, monte_carlo=mc, source=source)
+    if spec.n_runs > MAX_RUNS:
+        raise SpecError(f"grid, monte_carlo.draws: {spec.n_runs} runs, at most {MAX_RUNS}")
+    return spec
+
+
+# --- key paths -----------------------------------------------------------------
+
+def key_path(where: str, value: Any) -> str:
+    """A checked key path: ``scenario.<a scenario key>[index]`` or ``config.<section>.<key>``."""
+    key = _text(where, value, 200)
+    if key.startswith(CONFIG_PREFIX):
+        parts = key[len(CONFIG_PREFIX):].split(".")
+        if len(parts) != 2 or parts[0] not in _config.SCHEMA or parts[1] not in _config.SCHEMA[parts[0]]:
+            known = [f"{CONFIG_PREFIX}{s}.{k}" for s, keys in _config.SCHEMA.items() for k in keys]
+            raise SpecError(f"{where}: unknown key path {shown(key)}{_suggest(key, known)}")
+        return key
+    if key.startswith(SCENARIO_PREFIX):
+        inner = key[len(SCENARIO_PREFIX):]
+        m = _INDEX.match(inner)
+        base = m.group(1) if m else inner
+        known = {k.key: k for k in _scenario.KEY_DOCS if "[]" not in k.key and k.key not in ("name", "description")}
+        if base not in known or (m and not known[base].kind.startswith("list of")):
+            raise SpecError(f"{where}: unknown key path {shown(key)}"
+                            f"{_suggest(key, [SCENARIO_PREFIX + k for k in known])}")
+        return key
+    raise SpecError(f"{where}: a key path starts with scenario. or config., got {shown(key)}")
+
+
+# --- sections --------------------------------------------------------------------
+
+def _grids(value: Any) -> tuple[Grid, ...]:
+    if not isinstance(value, list):
+        raise SpecError("grid: must be an array of tables [[grid]]")
+    out = []
+    for k, item in enumerate(value):
+        at = f"grid[{k}]"
+        g = _table(at, item)
+        _known(at, g, ("key", "linspace", "values"))
+        key = key_path(f"{at}.key", _required(f"{at}.key", g, "key"))
+        if ("linspace" in g) == ("values" in g):
+            raise SpecError(f"{at}: give linspace = [start, stop, count] or values = [...], one of them")
+        if "linspace" in g:
+            ls = g["linspace"]
+            if not isinstance(ls, list) or len(ls) != 3:
+                raise SpecError(f"{at}.linspace: must be [start, stop, count], got {shown(ls)}")
+            start, stop = _number(f"{at}.linspace", ls[0]), _number(f"{at}.linspace", ls[1])
+            n = ls[2]
+            if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_POINTS:
+                raise SpecError(f"{at}.linspace: count must be an integer from 1 to {MAX_POINTS}, got {shown(n)}")
+            if n == 1 and start != stop:
+                raise SpecError(f"{at}.linspace: a count of 1 needs start = stop, got {start!r} and {stop!r}")
+            # numpy.linspace's formula, in Python floats: start + i * step, the last point exactly stop
+            step = (stop - start) / (n - 1) if n > 1 else 0.0
+            values = tuple(float(start + i * step) if i < n - 1 else stop for i in range(n))
+        else:
+            vs = g["values"]
+            if not isinstance(vs, list) or not 1 <= len(vs) <= MAX_POINTS:
+                raise SpecError(f"{at}.values: must be a list of 1 to {MAX_POINTS} values, got {shown(vs)}")
+            values = tuple(_value(f"{at}.values", v) for v in vs)
+        out.append(Grid(key, values))
+    return tuple(out)
+
+
+def _monte_carlo(value: Any) -> MonteCarlo:
+    mc = _table("monte_carlo", value)
+    _known("monte_carlo", mc, ("draws", "seed", "sensor_seed", "param"))
+    draws = _int("monte_carlo.draws", _required("monte_carlo.draws", mc, "draws"), 1, MAX_RUNS)
+    seed = _int("monte_carlo.seed", mc.get("seed", 0), 0, MAX_SEED)
+    sensor_seed = _text("monte_carlo.sensor_seed", mc.get("sensor_seed", "per-draw"), 16)
+    if sensor_seed not in SENSOR_SEEDS:
+        raise SpecError(f"monte_carlo.sensor_seed: must be one of {', '.join(SENSOR_SEEDS)}, got {shown(sensor_seed)}")
+    items = mc.get("param", [])
+    if not isinstance(items, list):
+        raise SpecError("monte_carlo.param: must be an array of tables [[monte_carlo.param]]")
+    params = []
+    for k, item in enumerate(items):
+        at = f"monte_carlo.param[{k}]"
+        p = _table(at, item)
+        dist = _text(f"{at}.dist", _required(f"{at}.dist", p, "dist"), 16)
+        if dist not in DISTRIBUTIONS:
+            raise SpecError(f"{at}.dist: must be one of {', '.join(DISTRIBUTIONS)}, got {shown(dist)}")
+        _known(at, p, ("key", "dist", "why", *DISTRIBUTIONS[dist]))
+        key = key_path(f"{at}.key", _required(f"{at}.key", p, "key"))
+        args = {a: _number(f"{at}.{a}", _required(f"{at}.{a}", p, a)) for a in DISTRIBUTIONS[dist]}
+        if "std" in args and not args["std"] > 0:
+            raise SpecError(f"{at}.std: must be > 0, got {args['std']!r}")
+        if "low" in args and not args["low"] < args["high"]:
+            raise SpecError(f"{at}.low: must be below high, got {args['low']!r} and {args['high']!r}")
+        params.append(Draw(key, dist, tuple(args.items()), _text(f"{at}.why", p.get("why", ""), 2000)))
+    if sensor_seed == "per-draw" and "scenario.sensors.seed" in [d.key for d in params]:
+        raise SpecError("monte_carlo.sensor_seed: \"per-draw\" sets scenario.sensors.seed, which a param draws too")
+    return MonteCarlo(draws, seed, tuple(params), sensor_seed)
+
+
+# --- value checks ------------------------------------------------------------------
+
+def _resolve(text: str, folder: Path | None, builtin: bool = False) -> str:
+    """A path relative to the spec's folder, absolute (a re-run command works from any folder)."""
+    if builtin and text in _scenario.builtin_names():
+        return text
+    p = Path(text)
+    return str(p if p.is_absolute() or folder is None else (folder / p).resolve())
+
+
+def _suggest(name: str, choices: list[str]) -> str:
+    close = difflib.get_close_matches(name, choices, n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _known(where: str, table: dict[str, Any], allowed: tuple[str, ...]) -> None:
+    for key in table:
+        if key not in allowed:
+            shown_key = key if key.isprintable() and len(key) <= 60 else shown(key)
+            full = f"{where}.{shown_key}" if where else shown_key
+            raise SpecError(f"{full}: unknown key{_suggest(key, list(allowed))}")
+
+
+def _required(where: str, table: dict[str, Any], key: str | None = None) -> Any:
+    key = key or where
+    if key not in table:
+        raise SpecError(f"{where}: missing")
+    return table[key]
+
+
+def _table(where: str, value: Any) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise SpecError(f"{where}: must be a table, got {shown(value)}")
+    return value
+
+
+def _text(where: str, value: Any, limit: int, printable: bool = False) -> str:
+    if not isinstance(value, str):
+        raise SpecError(f"{where}: must be a string, got {shown(value)}")
+    if len(value) > limit:
+        raise SpecError(f"{where}: must be at most {limit} characters, got {len(value)}")
+    if printable and not (value and value.isprintable()):
+        raise SpecError(f"{where}: must be non-empty printable characters, got {shown(value)}")
+    return value
+
+
+def _number(where: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SpecError(f"{where}: must be a number, got {shown(value)}")
+    try:
+        x = float(value)
+    except OverflowError:
+        x = math.inf
+    if not abs(x) <= MAX_ABS_VALUE:  # also nan
+        raise SpecError(f"{where}: must be a finite number within +-{MAX_ABS_VALUE:g}, got {shown(value)}")
+    return x
+
+
+def _value(where: str, value: Any) -> Any:
+    """A value to set: a bounded number (an int stays an int: seeds, counts), a short string, or a list of them."""
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, int):
+        if not 0 <= value <= MAX_SEED and abs(value) > MAX_ABS_VALUE:
+            raise SpecError(f"{where}: must be within +-{MAX_ABS_VALUE:g} (or a seed up to 2^64 - 1), got {shown(value)}")
+        return value
+    if isinstance(value, float):
+        return _number(where, value)
+    if isinstance(value, str):
+        return _text(where, value, 200)
+    if isinstance(value, list) and len(value) <= 16:
+        return [_value(where, v) for v in value]
+    raise SpecError(f"{where}: must be a number, a string or a list of at most 16, got {shown(value)}")
+
+
+def _int(where: str, value: Any, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise SpecError(f"{where}: must be an integer from {lo} to {hi}, got {shown(value)}")
+    return value

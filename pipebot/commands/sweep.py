@@ -1,0 +1,74 @@
+"""``pipebot sweep``: one scenario over many parameter values, on this machine's cores or a Dask cluster."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from designer.errors import UserError
+
+ENGINES = ("batch", "sil", "serial", "can", "pil", "float")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sweep", help="run a scenario over grids and Monte Carlo draws of its parameters "
+                                     "(here or on a Dask cluster): a table, summary.json, plots")
+    p.add_argument("spec", nargs="?", metavar="SPEC.toml|BUILTIN", help="a spec file or a built-in spec "
+                   "(--list names them)")
+    p.add_argument("-o", "--output", metavar="DIR", help="where the results go (default: a new folder under runs/)")
+    p.add_argument("--workers", type=int, metavar="N", help="processes on this machine (default: its cores)")
+    p.add_argument("--dask", metavar="ADDRESS", help="a Dask scheduler, tcp://HOST:8786: the runs go there")
+    p.add_argument("--engine", choices=ENGINES, help="default: the spec's (batch unless it says otherwise)")
+    p.add_argument("--plots", choices=("all", "none"), default="all", help="draw the PNGs (default all)")
+    p.add_argument("--json", action="store_true", help="print summary.json instead of the summary")
+    p.add_argument("--list", action="store_true", help="list the built-in specs")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from hil.sweep import spec as specs
+
+    if args.list:
+        for name in specs.builtin_names():
+            print(f"{name:12s} {specs.load(name).description}")
+        return 0
+    if not args.spec:
+        raise UserError(f"give a spec file or one of: {', '.join(specs.builtin_names())}")
+    spec = specs.load(args.spec)  # a bad spec is told before anything runs
+    if args.workers is not None and not 1 <= args.workers <= 1024:
+        raise UserError(f"--workers {args.workers}: give 1 to 1024")
+    from hil.results.run_folder import safe_slug
+    from hil.sweep.runner import run_sweep
+
+    out = Path(args.output) if args.output else Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-sweep-{safe_slug(spec.name)}"
+    result = run_sweep(spec, out, args.engine, args.workers, args.dask, plots=args.plots == "all")
+    s = result.summary
+    if args.json:
+        sys.stdout.write(json.dumps(s, indent=2, sort_keys=True) + "\n")
+        return 0
+    rate = f"{s['pass_rate']:.1%}" if s["pass_rate"] is not None else "n/a"
+    o = s["outcomes"]
+    print(f"{spec.name}: {s['runs']} runs of {spec.scenario} on {s['engine']} ({s['workers']}) in {s['wall_s']:.1f} s; "
+          f"{s['designs_made']} design{'s' * (s['designs_made'] != 1)} made")
+    print(f"  passed {s['passed']} of {s['runs']} ({rate}); stabilized {o['stabilized']}, saturated "
+          f"{o['saturated']}, failed {o['failed']}; errors {s['errors']}")
+    for name, r in s["pass_rate_per_check"].items():
+        print(f"  {r:7.1%}  {name}")
+    for col in ("peak_torque_Nm", "saturation_s", "headroom_bits", "metric.phi_settle_s", "metric.psi_settle_s"):
+        w = s["worst"][col]
+        if "value" in w:
+            shown = [f"{k}={_fmt(v)}" for k, v in w["values"].items()]
+            more = f", ... {len(shown) - 4} more" if len(shown) > 4 else ""
+            without = f"; {w['runs_without_value']} runs without a value" if w["runs_without_value"] else ""
+            print(f"  worst {col}: {w['value']:.4g} in {w['run_id']} ({', '.join(shown[:4])}{more}){without}")
+    print(f"results in {out}/ (results.parquet, results.csv, summary.json"
+          f"{', ' + ', '.join(Path(p).name for p in s['plots'].values()) if s['plots'] else ''})")
+    if s["first_failing"]:
+        print(f"first failing run {s['first_failing']['run_id']}, alone:\n  {s['first_failing']['rerun']}")
+    return 0
+
+
+def _fmt(v) -> str:
+    return f"{v:.6g}" if isinstance(v, float) else str(v)
