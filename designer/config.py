@@ -5,7 +5,6 @@ can print it as one line (see :class:`ConfigError`).
 """
 from __future__ import annotations
 
-import difflib
 import importlib.resources
 import math
 from dataclasses import dataclass
@@ -15,6 +14,7 @@ from typing import Any, Callable
 import numpy as np
 
 from designer.errors import ConfigError, shown
+from designer.toml_checks import suggest as _suggest
 from designer.keydoc import KeyDoc
 from designer.tomlfile import parse_validated, read_text
 
@@ -183,11 +183,6 @@ class Config:
 def _key(name: str) -> str:
     """A key as the file spells it, or its bounded repr when it is long or holds control characters."""
     return name if name.isprintable() and len(name) <= 60 else shown(name)
-
-
-def _suggest(name: str, choices: list[str]) -> str:
-    close = difflib.get_close_matches(name, choices, n=1)
-    return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 def _float(v: int | float) -> float:

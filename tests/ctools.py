@@ -351,3 +351,19 @@ def assert_all_passed(proc: subprocess.CompletedProcess[bytes], program: Path) -
     results = [ln for ln in lines[:-1] if ln.startswith(("PASS ", "FAIL "))]
     assert len(results) == expected and all(r.startswith("PASS ") for r in results), out
     return expected
+
+
+def benchmark_module(relpath: str, name: str):
+    """A file under benchmarks/ (not a package) as module ``name``, loaded from its path once.
+
+    Registered in ``sys.modules`` before it runs: dataclasses look their module up there.
+    """
+    import importlib.util
+    import sys
+
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, REPO / "benchmarks" / relpath)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[name] = mod
+        spec.loader.exec_module(mod)
+    return sys.modules[name]

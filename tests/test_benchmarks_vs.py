@@ -13,8 +13,6 @@ N*m: hil/robot/plant.py's HIL_SUBSTEPS note). Timings are not tested.
 """
 from __future__ import annotations
 
-import importlib.util
-import sys
 from dataclasses import replace
 
 import numpy as np
@@ -28,13 +26,7 @@ TOLERANCE = {"v_mps": 1e-9, "angle_rad": 1e-9, "rate_radps": 1e-6, "tau_Nm": 1e-
 
 
 def _bench():
-    name = "pipebot_bench_vs_simulators"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, ctools.REPO / "benchmarks" / "bench_vs_simulators.py")
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod
-        spec.loader.exec_module(mod)
-    return sys.modules[name]
+    return ctools.benchmark_module("bench_vs_simulators.py", "pipebot_bench_vs_simulators")
 
 
 @pytest.fixture(scope="module")

@@ -12,11 +12,9 @@ arm-none-eabi-gcc, qemu-system-arm or make (the model tests need neither).
 from __future__ import annotations
 
 import copy
-import importlib.util
 import random
 import re
 import shutil
-import sys
 import warnings
 
 import pytest
@@ -26,13 +24,7 @@ from designer import bittrue
 
 
 def _bench():
-    name = "pipebot_bench_cmsis_compare"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, ctools.REPO / "benchmarks" / "bench_cmsis_compare.py")
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod
-        spec.loader.exec_module(mod)
-    return sys.modules[name]
+    return ctools.benchmark_module("bench_cmsis_compare.py", "pipebot_bench_cmsis_compare")
 
 
 def _need_tools() -> None:

@@ -13,11 +13,9 @@ arm-none-eabi-gcc.
 """
 from __future__ import annotations
 
-import importlib.util
 import re
 import shutil
 import subprocess
-import sys
 
 import pytest
 
@@ -56,14 +54,7 @@ def _run(*cmd: str) -> str:
 
 
 def _size_report():
-    """benchmarks/size_report.py (not a package: loaded from its path, once)."""
-    name = "pipebot_size_report"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, ctools.REPO / "benchmarks" / "size_report.py")
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod  # dataclasses look their module up there
-        spec.loader.exec_module(mod)
-    return sys.modules[name]
+    return ctools.benchmark_module("size_report.py", "pipebot_size_report")
 
 
 @pytest.fixture(scope="module")

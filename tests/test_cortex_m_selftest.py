@@ -20,13 +20,11 @@ qemu-system-arm or make.
 """
 from __future__ import annotations
 
-import importlib.util
 import itertools
 import os
 import shutil
 import struct
 import subprocess
-import sys
 import time
 import zlib
 from collections.abc import Iterator
@@ -158,14 +156,7 @@ def model_trajectories(fx, seed: int, runs: int, steps: int) -> Expected:
 # ---- the image in QEMU, UART0 on pipes ----------------------------------------
 
 def _console_module():
-    """benchmarks/cmsis_dsp/qemu_console.py (not a package: loaded from its path, once)."""
-    name = "pipebot_qemu_console"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, ctools.REPO / "benchmarks" / "cmsis_dsp" / "qemu_console.py")
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod
-        spec.loader.exec_module(mod)
-    return sys.modules[name]
+    return ctools.benchmark_module("cmsis_dsp/qemu_console.py", "pipebot_qemu_console")
 
 
 class SelfTest:

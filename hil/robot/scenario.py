@@ -76,7 +76,6 @@ from __future__ import annotations
 
 import bisect
 import copy
-import difflib
 import functools
 import importlib.resources
 import json
@@ -91,6 +90,7 @@ import numpy as np
 from designer.config import MAX_FLOW_MPS
 from designer.errors import UserError, shown
 from designer.keydoc import KeyDoc
+from designer.toml_checks import TableChecks, suggest as _suggest
 from designer.tomlfile import parse_validated, read_text
 from designer.model import RobotParams
 from hil.results.metrics import CHECK_METRICS, COMPARISONS, Check, MetricOptions
@@ -596,31 +596,8 @@ def _checks(value: Any) -> tuple[Check, ...]:
 
 # --- value checks ------------------------------------------------------------
 
-def _suggest(name: str, choices: list[str]) -> str:
-    close = difflib.get_close_matches(name, choices, n=1)
-    return f" (did you mean {close[0]!r}?)" if close else ""
-
-
-def _known(where: str, table: dict[str, Any], allowed: Any) -> None:
-    allowed = list(allowed)
-    for key in table:
-        if key not in allowed:
-            shown_key = key if key.isprintable() and len(key) <= 60 else shown(key)
-            full = f"{where}.{shown_key}" if where else shown_key
-            raise ScenarioError(f"{full}: unknown key{_suggest(key, allowed)}")
-
-
-def _required(where: str, table: dict[str, Any], key: str | None = None) -> Any:
-    key = key or where
-    if key not in table:
-        raise ScenarioError(f"{where}: missing")
-    return table[key]
-
-
-def _table(where: str, value: Any) -> dict[str, Any]:
-    if not isinstance(value, dict):
-        raise ScenarioError(f"{where}: must be a table, got {shown(value)}")
-    return value
+_table_checks = TableChecks(ScenarioError)
+_known, _required, _table = _table_checks.known, _table_checks.required, _table_checks.table
 
 
 def _str(where: str, value: Any) -> str:

@@ -19,7 +19,6 @@ loses the steps it ran (the Python loop loses at most FLUSH_EVERY_ROWS).
 """
 from __future__ import annotations
 
-import fcntl
 import time
 from typing import Any
 
@@ -37,28 +36,19 @@ from hil.robot.scenario import Scenario
 from hil.runners.lockstep import RunOutcome
 
 _engines: dict[tuple[str, str], Any] = {}
-BUILD_LOCK_TIMEOUT_S = 120.0
-"""The longest wait for another process building the batch library in the same folder (then: the Python loop)."""
 
 
 def _engine(doc: dict[str, Any], art: Artifacts) -> Any:
-    """The batch engine of this design and build, made (and its library built) once per process."""
+    """The batch engine of this design and build, made (and its library built) once per process.
+
+    Parallel processes (``pipebot reproduce``'s workers) building in one folder take turns:
+    hil/batch/clib.py holds the build folder's lock around make.
+    """
     from hil.batch.engine import BatchEngine  # the batch layer loads only for a sil run
 
     key = (doc["design_hash"], str(art.generated.resolve()))
     if key not in _engines:
-        # runs in parallel processes (pipebot reproduce) would each run make in one folder: one at a time
-        with open(art.generated.parent / ".sil-batch.lock", "w") as lock:
-            deadline = time.monotonic() + BUILD_LOCK_TIMEOUT_S
-            while True:
-                try:
-                    fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                    break
-                except BlockingIOError:
-                    if time.monotonic() > deadline:
-                        raise UserError("the batch library's build lock stayed taken") from None
-                    time.sleep(0.05)
-            _engines[key] = BatchEngine(doc, art)
+        _engines[key] = BatchEngine(doc, art)
     return _engines[key]
 
 

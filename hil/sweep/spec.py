@@ -39,7 +39,6 @@ run by run; here every count and number is bounded. A bad spec is one :class:`Sp
 """
 from __future__ import annotations
 
-import difflib
 import math
 import re
 from dataclasses import dataclass
@@ -48,6 +47,7 @@ from typing import Any
 
 from designer import config as _config
 from designer.errors import UserError, shown
+from designer.toml_checks import TableChecks, suggest as _suggest
 from designer.tomlfile import parse_validated, read_text
 from hil.robot import scenario as _scenario
 
@@ -146,9 +146,7 @@ def load(name_or_path: str | Path) -> Spec:
         return parse(path.read_text(), f"spec {text}", path.parent)
     path = Path(text)
     if path.suffix != ".toml" and len(path.parts) == 1 and not path.exists():
-        close = difflib.get_close_matches(text, builtin_names(), n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise SpecError(f"sweep spec {shown(text)} does not exist{hint}; choose one of: "
+        raise SpecError(f"sweep spec {shown(text)} does not exist{_suggest(text, builtin_names())}; choose one of: "
                         f"{', '.join(builtin_names())}, or give a .toml file")
     return parse(read_text(path, "sweep spec", SpecError, MAX_FILE_BYTES), str(path), path.resolve().parent)
 
@@ -303,30 +301,8 @@ def _resolve(text: str, folder: Path | None, builtin: bool = False) -> str:
     return str(p if p.is_absolute() or folder is None else (folder / p).resolve())
 
 
-def _suggest(name: str, choices: list[str]) -> str:
-    close = difflib.get_close_matches(name, choices, n=1)
-    return f" (did you mean {close[0]!r}?)" if close else ""
-
-
-def _known(where: str, table: dict[str, Any], allowed: tuple[str, ...]) -> None:
-    for key in table:
-        if key not in allowed:
-            shown_key = key if key.isprintable() and len(key) <= 60 else shown(key)
-            full = f"{where}.{shown_key}" if where else shown_key
-            raise SpecError(f"{full}: unknown key{_suggest(key, list(allowed))}")
-
-
-def _required(where: str, table: dict[str, Any], key: str | None = None) -> Any:
-    key = key or where
-    if key not in table:
-        raise SpecError(f"{where}: missing")
-    return table[key]
-
-
-def _table(where: str, value: Any) -> dict[str, Any]:
-    if not isinstance(value, dict):
-        raise SpecError(f"{where}: must be a table, got {shown(value)}")
-    return value
+_table_checks = TableChecks(SpecError)
+_known, _required, _table = _table_checks.known, _table_checks.required, _table_checks.table
 
 
 def _text(where: str, value: Any, limit: int, printable: bool = False) -> str:
