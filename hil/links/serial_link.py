@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import collections
+import os
 import select
 import socket
 import time
@@ -27,6 +28,33 @@ def _plain_socket(port) -> socket.socket | None:
     return sock if isinstance(sock, socket.socket) else None
 
 
+def _posix_fd(port) -> int | None:
+    """The file descriptor under a pyserial POSIX port (a tty or a pty), open; None for any other port.
+
+    pyserial opens it non-blocking (``O_NONBLOCK``); its ``read`` is a ``select`` and an ``os.read``
+    on it, but setting ``port.timeout`` before each read re-applies the whole termios set-up
+    (``_reconfigure_port``: tcgetattr, tcsetattr and ioctls, ~30 us a step on this project's machine).
+    """
+    if type(port).__module__ != "serial.serialposix" or not getattr(port, "is_open", False):
+        return None
+    fd = getattr(port, "fd", None)
+    return fd if isinstance(fd, int) else None
+
+
+def _read_fd(fd: int, timeout: float) -> bytes:
+    """What has arrived on a tty ``fd``: one bounded ``select`` for the first byte, then one ``read``.
+
+    pyserial sets VMIN = VTIME = 0, so a ``read`` with nothing there returns b"" at once: the
+    ``select`` tells waiting from arrived, and readable-but-empty means the other end is gone.
+    """
+    if not select.select([fd], [], [], max(0.0, timeout))[0]:
+        return b""
+    data = os.read(fd, RECV_SIZE)
+    if not data:  # as pyserial's read says it
+        raise LinkError("the device reports readiness to read but returned no data (the other end closed)")
+    return data
+
+
 def read_available(port, timeout: float) -> bytes:
     """Every byte that has arrived on ``port``, waiting up to ``timeout`` s for the first.
 
@@ -38,8 +66,10 @@ def read_available(port, timeout: float) -> bytes:
     once per byte (three system calls each; ~26 reads a step). Here, on the
     socket pyserial keeps (``_socket``, non-blocking since it connected): one
     ``recv`` of everything already there, else one bounded ``select`` and one
-    ``recv``. Any other port (a tty, a pty, rfc2217://, a wrapper such as
-    :class:`hil.links.pil.CyclePort`) is read with ``read(max(1, in_waiting))``.
+    ``recv``. A tty or pty (pyserial's POSIX port) is read the same way on its
+    descriptor (:func:`_posix_fd`: no ``port.timeout`` set per read). Any other
+    port (rfc2217://, a wrapper such as :class:`hil.links.pil.CyclePort`) is
+    read with ``read(max(1, in_waiting))``.
 
     Parameters
     ----------
@@ -62,6 +92,9 @@ def read_available(port, timeout: float) -> bytes:
     """
     sock = _plain_socket(port)
     if sock is None:
+        fd = _posix_fd(port)
+        if fd is not None:
+            return _read_fd(fd, timeout)
         port.timeout = max(0.0, timeout)
         return port.read(max(1, port.in_waiting))
     deadline = time.monotonic() + timeout
