@@ -50,6 +50,18 @@ FLUSH_EVERY_ROWS = 100
 """Rows between flushes to the kernel: the most a SIGKILL of the harness can lose (0.1 s at 1 kHz)."""
 
 
+def read_numeric_columns(path: str | Path) -> dict[str, np.ndarray]:
+    """The :data:`NUMERIC_COLUMNS` of a trajectories.csv this module wrote, one float array each.
+
+    The file holds ``%.9g``: nine significant digits, not the recorded doubles (those are
+    :meth:`Recorder.arrays` while the run is open).
+    """
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    head, body = rows[0], rows[1:]
+    return {h: np.array([float(r[i]) for r in body]) for i, h in enumerate(head) if h in NUMERIC_COLUMNS}
+
+
 class _RunASCWriter(can.io.ASCWriter):
     """python-can's ASC writer, its header dated with the run's start instead of the moment it opened."""
 

@@ -37,7 +37,7 @@ from designer.firmware_build import Artifacts, build_firmware
 from hil.runners import float_model, interrupt, socketcan_runs
 from hil.robot import scenario as scenarios
 from hil.results.metrics import Trajectory, compute, evaluate
-from hil.results.recorder import NUMERIC_COLUMNS
+from hil.results.recorder import read_numeric_columns
 from hil.results.plots import PLOT_CHOICES, fig4, start_method
 from hil.results.report import SuiteRun, md_row, write_junit_suites
 from hil.results.run_folder import safe_slug
@@ -443,11 +443,7 @@ class RunPool:
 
 
 def _arrays(folder: Path) -> dict[str, np.ndarray]:
-    import csv
-    with open(folder / "trajectories.csv") as f:
-        rows = list(csv.reader(f))
-    head, body = rows[0], rows[1:]
-    return {h: np.array([float(r[i]) for r in body]) for i, h in enumerate(head) if h in NUMERIC_COLUMNS}
+    return read_numeric_columns(folder / "trajectories.csv")
 
 
 def _bit_identical(runs: dict[str, dict[str, RunResult]], transports: list[str]) -> dict[str, bool]:

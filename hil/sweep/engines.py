@@ -15,7 +15,6 @@ Engines:
 """
 from __future__ import annotations
 
-import csv
 import tempfile
 import tomllib
 from dataclasses import dataclass
@@ -111,6 +110,11 @@ def _float(doc: dict[str, Any], design: Any, sc: _scenario.Scenario) -> dict[str
 
 # --- one session per run ---------------------------------------------------------------------
 
+def local_build_dir(doc: dict[str, Any]) -> Path:
+    """Where a worker builds a design the sweep's own build folder does not reach (a remote Dask worker)."""
+    return Path(tempfile.gettempdir()) / "pipebot-sweep-builds" / doc["design_hash"][:16]
+
+
 def artifacts(doc: dict[str, Any], build_dir: str, engine: str):
     """The firmware of ``doc`` built under ``build_dir`` (by the sweep, before the runs), or built here now
     into this machine's temporary folder when that folder is not on this machine (a remote Dask worker)."""
@@ -122,7 +126,7 @@ def artifacts(doc: dict[str, Any], build_dir: str, engine: str):
         elf = build / "fw-cortex-m3" / "pipebot-fw-cortex-m3.elf"
         return Artifacts(fw / "pipebot-fw", fw / "libpipebot_sil.so", build / "generated", False,
                          elf if engine == "pil" else None)
-    local = Path(tempfile.gettempdir()) / "pipebot-sweep-builds" / doc["design_hash"][:16]
+    local = local_build_dir(doc)
     art = build_firmware(doc, local)
     if engine == "pil":
         from dataclasses import replace
@@ -145,15 +149,12 @@ def _session(engine: str, doc: dict[str, Any], build_dir: str, sc: _scenario.Sce
 
 
 def _read_trajectories(path: Path) -> dict[str, np.ndarray] | None:
-    from hil.results.recorder import NUMERIC_COLUMNS
+    from hil.results.recorder import read_numeric_columns
 
     try:
-        with open(path, newline="") as f:
-            rows = list(csv.DictReader(f))
-    except OSError:
+        return read_numeric_columns(path)
+    except OSError:  # the run stopped before it wrote one
         return None
-    # trajectories.csv holds repr() floats: they read back to the recorded doubles exactly
-    return {k: np.array([float(r[k]) for r in rows]) for k in NUMERIC_COLUMNS}
 
 
 # --- batch -------------------------------------------------------------------------------------
@@ -173,8 +174,7 @@ def _batch(chunk: Chunk, scenarios: list[_scenario.Scenario]) -> list[dict[str, 
             continue
         so = batch_library_path(build_dir) if build_dir else None
         # the sweep built it (runner.build_designs); a worker on another machine builds its own, in its temp folder
-        where = so if so is not None and so.exists() else \
-            Path(tempfile.gettempdir()) / "pipebot-sweep-builds" / doc["design_hash"][:16]
+        where = so if so is not None and so.exists() else local_build_dir(doc)
         results = run_batch(doc, [scenarios[i] for i in picked], where, metrics=True, keep_arrays=False)
         if len(results) != len(picked):
             raise RuntimeError(f"run_batch returned {len(results)} runs for {len(picked)} scenarios")
