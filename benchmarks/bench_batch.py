@@ -66,10 +66,10 @@ TIMING_COLUMNS = ("wall_s", "elapsed_s", "runs_per_s")
 
 def batch_available() -> str | None:
     """None when hil/batch/engine.py with ``run_batch`` can be imported, else why not."""
-    if importlib.util.find_spec("hil.batch") is None or importlib.util.find_spec("hil.batch.engine") is None:
+    if importlib.util.find_spec("pipebot.hil.batch") is None or importlib.util.find_spec("pipebot.hil.batch.engine") is None:
         return "hil/batch/engine.py: not available yet"
     try:
-        from hil.batch import engine
+        from pipebot.hil.batch import engine
     except ImportError as exc:
         return f"hil/batch/engine.py: not importable ({exc})"
     return None if hasattr(engine, "run_batch") else "hil/batch/engine.py: no run_batch yet"
@@ -77,7 +77,7 @@ def batch_available() -> str | None:
 
 def scenarios(n: int, seed: int = 11) -> list[Any]:
     """``n`` copies of paper-3 with phi0, psi0 uniform in +-30 deg (each with its own name)."""
-    from hil.robot import scenario
+    from pipebot.hil.robot import scenario
 
     base = scenario.load("paper-3")
     rng = np.random.default_rng(seed)
@@ -98,10 +98,10 @@ def engine_modes(run_batch: Any) -> dict[str, dict[str, Any]]:
 def bench_engine(sizes: list[int], repeat: int, repeat_large: int
                  ) -> list[tuple[str, int, int, list[float], list[float]]]:
     """``[(mode, N, steps per robot, [wall s], [cpu s])]`` of ``run_batch`` per mode and size."""
-    from designer import config
-    from designer.design import make_design
-    from designer.firmware_build import build_firmware
-    from hil.batch.engine import run_batch
+    from pipebot.designer import config
+    from pipebot.designer.design import make_design
+    from pipebot.designer.firmware_build import build_firmware
+    from pipebot.hil.batch.engine import run_batch
 
     design = make_design(config.load(preset="paper"))
     out = []

@@ -147,7 +147,7 @@ def one_run(kind: str, seconds: float, pythonpath: Path) -> dict:
     import can
 
     env = {**os.environ, "PYTHONPATH": str(pythonpath)}
-    hub = subprocess.Popen([sys.executable, "-m", "hil.links.can_hub", "--port", "0"], env=env,
+    hub = subprocess.Popen([sys.executable, "-m", "pipebot.hil.links.can_hub", "--port", "0"], env=env,
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     attacker = None
     try:
@@ -230,7 +230,7 @@ def _fmt(values: list, digits: int = 1) -> str:
 
 
 def _row(name: str, kind: str, runs: list[dict]) -> str:
-    from hil.results.report import md_cell  # an error message is free text: its "|" must not split the row
+    from pipebot.hil.results.report import md_cell  # an error message is free text: its "|" must not split the row
 
     if any("error" in r for r in runs):
         errors = [r["error"] for r in runs if "error" in r]

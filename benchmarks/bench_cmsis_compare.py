@@ -85,7 +85,7 @@ def _load(name: str, path: Path):
     return sys.modules[name]
 
 
-from designer.errors import UserError  # noqa: E402 - after the sys.path line above
+from pipebot.common.errors import UserError  # noqa: E402 - after the sys.path line above
 
 cmsis_like = _load("pipebot_cmsis_like", HERE / "cmsis_like.py")
 qemu_console = _load("pipebot_qemu_console", HERE / "qemu_console.py")
@@ -154,7 +154,7 @@ def build(doc: dict[str, Any], build_dir: Path, core: str, cmsis_dsp: Path | Non
     ``-D__GNUC_PYTHON__``: its portable C path; without -Werror, which the
     library's headers do not pass) into ``.../CORE-cmsis-dsp/``.
     """
-    from designer.codegen import generate
+    from pipebot.designer.codegen import generate
 
     if shutil.which(ARM_CC) is None or shutil.which(NM) is None:
         raise BenchError(f"{ARM_CC} is not installed; `apt-get install --no-install-recommends gcc-arm-none-eabi "
@@ -213,7 +213,7 @@ def record_paper3(doc: dict[str, Any], build_dir: Path, out: Path) -> Path:
     status 1 (a paper claim does not hold: paper-3's torque settling time,
     README) is a complete run.
     """
-    from designer.design_file import canonical_json
+    from pipebot.designer.design_file import canonical_json
 
     build_dir.mkdir(parents=True, exist_ok=True)
     design = build_dir / "design.json"
@@ -236,7 +236,7 @@ def read_recording(run: Path, dbc: Path) -> Recording:
     """
     import can
 
-    from hil.links.wire_codec import Wire
+    from pipebot.hil.links.wire_codec import Wire
 
     wire = Wire(dbc)
     imu = sp = None
@@ -328,7 +328,7 @@ def diagnose_silence(q, chunk: int) -> str:
 
 def pipebot_terms(fx, state, x, omega, v_ref) -> tuple[list[int], list[dict[str, int]]]:
     """bittrue.step, and per wheel the terms it summed (Q(f_a))."""
-    from designer import bittrue
+    from pipebot.designer import bittrue
 
     p = fx.pid
     taus = bittrue.step(fx, state, x, omega, v_ref)
@@ -353,7 +353,7 @@ class Difference:
 
 def compare(doc, fx, inputs, c_tau: list[list[int]], prime: bool) -> Difference:
     """CMSIS-style torques (checked against its model) against pipebot's bit-true model, with sources."""
-    from designer import bittrue
+    from pipebot.designer import bittrue
 
     s = cmsis_like.scales(doc)
     model = cmsis_like.CmsisLikeController(s)
@@ -390,7 +390,7 @@ def compare(doc, fx, inputs, c_tau: list[list[int]], prime: bool) -> Difference:
 
 
 def instructions(ticks: list[int]) -> list[int]:
-    from hil.links.pil import ticks_to_instructions
+    from pipebot.hil.links.pil import ticks_to_instructions
 
     return [ticks_to_instructions(t) for t in ticks]
 
@@ -506,8 +506,8 @@ def measure(build_dir: Path, run_dir: Path | None, cores: tuple[str, ...] = CORE
     ``cmsis_dsp``: a CMSIS-DSP checkout, to run the same step on the library
     itself beside the re-implementation (:class:`LibraryCheck`).
     """
-    from designer import config
-    from designer.design import make_design
+    from pipebot.designer import config
+    from pipebot.designer.design import make_design
 
     cfg = config.load(path=config_path) if config_path else config.load(preset="paper")
     design = make_design(cfg)

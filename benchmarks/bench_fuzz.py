@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "firmware" / "fuzz"))
 import fuzz_run  # noqa: E402
 
-from hil.results.report import md_cell  # noqa: E402
+from pipebot.hil.results.report import md_cell  # noqa: E402
 
 
 def clang_version() -> str:
@@ -89,9 +89,9 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
 
-    from designer import config
-    from designer.codegen import generate
-    from designer.design import make_design
+    from pipebot.designer import config
+    from pipebot.designer.codegen import generate
+    from pipebot.designer.design import make_design
 
     shutil.rmtree(args.work, ignore_errors=True)
     gen = args.work / "generated"

@@ -30,11 +30,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from designer import config
-from designer.design import make_design
-from designer.firmware_build import build_firmware
-from hil.robot import scenario
-from hil.runners.session import TransportOptions, run
+from pipebot.designer import config
+from pipebot.designer.design import make_design
+from pipebot.designer.firmware_build import build_firmware
+from pipebot.hil.robot import scenario
+from pipebot.hil.runners.session import TransportOptions, run
 
 
 def main() -> None:
@@ -90,7 +90,7 @@ def main() -> None:
 
 def _c_loop_rate(doc, sc, art) -> float:
     """Steps per second of the C loop alone (one robot, frame capture on, no run folder)."""
-    from hil.runners.sil_fast import _engine
+    from pipebot.hil.runners.sil_fast import _engine
 
     engine = _engine(doc, art)  # built and loaded before the clock starts, as a run's firmware is
     t0 = time.perf_counter()

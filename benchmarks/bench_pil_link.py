@@ -43,17 +43,17 @@ from pathlib import Path
 
 from cobs import cobs
 
-from designer import config
-from designer.design import make_design
-from designer.errors import UserError
-from designer.firmware_build import Artifacts, build_firmware
-from hil.links import pil
-from hil.links.serial_link import read_frame_log
-from hil.links.wire_codec import Wire
-from hil.results.recorder import Recorder
-from hil.robot import scenario
-from hil.runners.lockstep import run_lockstep
-from hil.runners.session import TransportOptions, open_link
+from pipebot.designer import config
+from pipebot.designer.design import make_design
+from pipebot.common.errors import UserError
+from pipebot.designer.firmware_build import Artifacts, build_firmware
+from pipebot.hil.links import pil
+from pipebot.hil.links.serial_link import read_frame_log
+from pipebot.hil.links.wire_codec import Wire
+from pipebot.hil.results.recorder import Recorder
+from pipebot.hil.robot import scenario
+from pipebot.hil.runners.lockstep import run_lockstep
+from pipebot.hil.runners.session import TransportOptions, open_link
 
 ANSWER_TIMEOUT_S = 1.0
 

@@ -31,7 +31,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from hil.links.firmware_proc import terminate
+from pipebot.hil.links.firmware_proc import terminate
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMEOUT_S = 300.0
@@ -103,7 +103,7 @@ def variants(base: Path | None, tmp: Path) -> list[Variant]:
         shim.mkdir()
         for pkg, folder in (("pipebot_firmware", "firmware"), ("pipebot_templates", "templates")):
             (shim / pkg).symlink_to(base / folder)
-        out.append(Variant("before", [base, shim], "designer.cli", tmp / "before"))
+        out.append(Variant("before", [base, shim], "pipebot.designer.cli", tmp / "before"))
     out.append(Variant("after", [ROOT], "pipebot", tmp / "after"))
     return out
 

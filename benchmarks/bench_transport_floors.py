@@ -61,15 +61,15 @@ from typing import Any
 
 from cobs import cobs
 
-from designer import config
-from designer.design import make_design
-from designer.errors import UserError
-from designer.firmware_build import Artifacts, build_firmware
-from hil.links.firmware_proc import FirmwareProcess
-from hil.links.serial_link import read_frame_log
-from hil.links.wire_codec import Wire
-from hil.robot import scenario
-from hil.runners.session import TransportOptions, run
+from pipebot.designer import config
+from pipebot.designer.design import make_design
+from pipebot.common.errors import UserError
+from pipebot.designer.firmware_build import Artifacts, build_firmware
+from pipebot.hil.links.firmware_proc import FirmwareProcess
+from pipebot.hil.links.serial_link import read_frame_log
+from pipebot.hil.links.wire_codec import Wire
+from pipebot.hil.robot import scenario
+from pipebot.hil.runners.session import TransportOptions, run
 
 HERE = Path(__file__).resolve().parent
 ANSWER_TIMEOUT_S = 1.0
@@ -134,7 +134,7 @@ def serial_answer(path: Path, wire: Wire) -> bytes:
 
 def sil_floor(art: Artifacts, steps: list[list[tuple[int, bytes]]]) -> float:
     """Steps/s of the recorded frames fed to a fresh SIL library (ctypes, the firmware's C)."""
-    from hil.links.sil_library import SilApp, load_library
+    from pipebot.hil.links.sil_library import SilApp, load_library
 
     app = SilApp(load_library(art.sil_library))
     torque_seen = 0
@@ -155,9 +155,9 @@ def batch_floor(doc: dict, sc: scenario.Scenario, art: Artifacts) -> float | Non
     sil run through that loop could reach if its Python around it cost
     nothing. The first call (which may build the library) is not timed.
     """
-    if importlib.util.find_spec("hil.batch") is None or importlib.util.find_spec("hil.batch.engine") is None:
+    if importlib.util.find_spec("pipebot.hil.batch") is None or importlib.util.find_spec("pipebot.hil.batch.engine") is None:
         return None
-    from hil.batch.engine import run_batch
+    from pipebot.hil.batch.engine import run_batch
 
     run_batch(doc, [sc], art, metrics=False, keep_arrays=False)
     t0 = time.perf_counter()
@@ -176,7 +176,7 @@ def serial_floor(echo: Path, steps: list[bytes], answer: bytes, baud: int) -> fl
     """Steps/s over a pty to link_echo, read as the harness reads: pyserial, ``read_available``."""
     import serial
 
-    from hil.links.serial_link import read_available, write_all
+    from pipebot.hil.links.serial_link import read_available, write_all
 
     _check_steps(steps)
     with FirmwareProcess(echo, ["pty", str(FRAMES_PER_STEP), answer.hex()], announce="PTY") as fw:
@@ -227,7 +227,7 @@ def can_floor(echo: Path, steps: list[list[tuple[int, bytes]]], answer: tuple[in
     """Steps/s through the socketcand hub: python-can sends a step's frames, link_echo answers one."""
     import can
 
-    from hil.links.can_hub import CanHub
+    from pipebot.hil.links.can_hub import CanHub
 
     can_id, data = answer
     reply = f"< send {can_id:03X} {len(data)} " + "".join(f"{b:02X} " for b in data) + ">"

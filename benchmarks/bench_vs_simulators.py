@@ -51,13 +51,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from designer import config, controller, model
-from designer.design import Design, make_design
-from designer.errors import UserError
-from hil.results.recorder import NUMERIC_COLUMNS
-from hil.robot import scenario as scenario_mod
-from hil.robot.plant import HIL_SUBSTEPS
-from hil.runners import float_model
+from pipebot.designer import config, controller, model
+from pipebot.designer.design import Design, make_design
+from pipebot.common.errors import UserError
+from pipebot.hil.results.recorder import NUMERIC_COLUMNS
+from pipebot.hil.robot import scenario as scenario_mod
+from pipebot.hil.robot.plant import HIL_SUBSTEPS
+from pipebot.hil.runners import float_model
 
 if TYPE_CHECKING:
     import control
@@ -137,9 +137,9 @@ PLANT_ENV = "PIPEBOT_PLANT"
 
 def compiled_plant_missing() -> str | None:
     """None when hil/robot/plant.py can run the compiled plant (hil/robot/plant_c.py), else why not."""
-    if importlib.util.find_spec("hil.robot.plant_c") is None:
+    if importlib.util.find_spec("pipebot.hil.robot.plant_c") is None:
         return "hil/robot/plant_c.py: not available yet"
-    from hil.robot import plant, plant_c
+    from pipebot.hil.robot import plant, plant_c
 
     if not hasattr(plant.Plant, "backend"):
         return "hil/robot/plant.py does not use it yet"

@@ -195,9 +195,9 @@ def measure(target: str, out_dir: Path, ctrl: str = "design") -> TargetSize:
 
 def build_and_measure(build_dir: Path, config_path: str | None = None) -> tuple[dict[str, Any], list[TargetSize]]:
     """The design document and the size of every image (each target, each step)."""
-    from designer import config
-    from designer.design import make_design
-    from designer.firmware_build import build_firmware
+    from pipebot.designer import config
+    from pipebot.designer.design import make_design
+    from pipebot.designer.firmware_build import build_firmware
 
     cfg = config.load(path=config_path) if config_path else config.load(preset="paper")
     doc = make_design(cfg).doc
@@ -265,8 +265,8 @@ class StepCost:
 
 def pil_paper3(elf: Path, target: str, wire, rec) -> tuple[list[int], int, bool]:
     """Replay the recorded inputs to the image in lockstep over PIL: instructions per step, stack, torques equal."""
-    from hil.links import pil
-    from hil.links.serial_link import SerialLink
+    from pipebot.hil.links import pil
+    from pipebot.hil.links.serial_link import SerialLink
 
     def recv(link, deadline):
         while True:
@@ -306,7 +306,7 @@ def _summary(counts: list[int]) -> tuple[int, float, int]:
 def step_costs(doc: dict[str, Any], sizes: list[TargetSize], build_dir: Path, run: bool,
                cmsis_dsp: Path | None = None) -> list[StepCost]:
     """Both pipebot steps and the CMSIS-style step, per target, on the paper-3 inputs."""
-    from hil.links.wire_codec import Wire
+    from pipebot.hil.links.wire_codec import Wire
 
     b = _bench()
     gen = build_dir.resolve() / "generated"
@@ -402,7 +402,7 @@ def render(sizes: list[TargetSize], costs: list[StepCost] | None = None, markdow
 
 def _table(rows, markdown: bool) -> list[str]:
     if markdown:
-        from hil.results.report import md_row  # cells escaped: a "|" cannot split a row
+        from pipebot.hil.results.report import md_row  # cells escaped: a "|" cannot split a row
 
         return [md_row(rows[0]), "|" + "---|" * len(rows[0])] + [md_row(r) for r in rows[1:]]
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]

@@ -1,3 +1,1 @@
 """pipebot designer: from the in-pipe robot's model to a fixed-point controller design."""
-
-__version__ = "0.1.0"

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from designer.fixedpoint import FixedPointDesign
-from designer.qformat import saturate, shift_round
+from pipebot.designer.fixedpoint import FixedPointDesign
+from pipebot.designer.qformat import saturate, shift_round
 
 
 @dataclass

@@ -15,11 +15,11 @@ from typing import Any
 
 import jinja2
 
-from designer import wire
-from designer.design_file import short_hash
-from designer.errors import UserError
-from designer.fileio import write_atomic
-from designer.step_codegen import step_context
+from pipebot.designer import wire
+from pipebot.designer.design_file import short_hash
+from pipebot.common.errors import UserError
+from pipebot.common.fileio import write_atomic
+from pipebot.designer.step_codegen import step_context
 
 # What `pipebot generate` writes, and from which template.
 OUTPUTS = {
@@ -91,7 +91,7 @@ def environment() -> jinja2.Environment:
 
 def template_dir() -> Path:
     """templates/, installed as the package data ``pipebot_templates`` or beside designer/ in a checkout."""
-    return Path(str(importlib.resources.files("pipebot_templates")))
+    return Path(str(importlib.resources.files("pipebot.templates")))
 
 
 def _q(value: float, quantized: float, unit: str) -> str:

@@ -13,10 +13,10 @@ from typing import Any, Callable
 
 import numpy as np
 
-from designer.errors import ConfigError, shown
-from designer.toml_checks import suggest as _suggest
-from designer.keydoc import KeyDoc
-from designer.tomlfile import parse_validated, read_text
+from pipebot.common.errors import ConfigError, shown
+from pipebot.common.toml_checks import suggest as _suggest
+from pipebot.common.keydoc import KeyDoc
+from pipebot.common.tomlfile import parse_validated, read_text
 
 
 @dataclass(frozen=True)
@@ -305,7 +305,7 @@ def _check_consistency(v: dict[str, dict[str, Any]]) -> None:
 
 def preset_names() -> list[str]:
     """Names of the built-in presets."""
-    folder = importlib.resources.files("designer.presets")
+    folder = importlib.resources.files("pipebot.designer.presets")
     return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
@@ -313,7 +313,7 @@ def preset_text(name: str) -> str:
     """The TOML text of a built-in preset."""
     if name not in preset_names():
         raise ConfigError(f"preset {name!r} does not exist; choose one of: {', '.join(preset_names())}")
-    return importlib.resources.files("designer.presets").joinpath(f"{name}.toml").read_text()
+    return importlib.resources.files("pipebot.designer.presets").joinpath(f"{name}.toml").read_text()
 
 
 def parse(text: str, source: str) -> Config:

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from designer.pid import PidCoefficients
+from pipebot.designer.pid import PidCoefficients
 
 
 @dataclass

@@ -11,17 +11,17 @@ from typing import Any
 
 import numpy as np
 
-from designer import __version__
-from designer.config import Config
-from designer.design_file import SCHEMA_VERSION, design_hash
-from designer.fixedpoint import FixedPointDesign, choose, quantization_report
-from designer.linearize import closed_form_ab, numerical_ab
-from designer.errors import DesignError
-from designer.lqr import LqrResult, continuous_lqr, discrete_lqr
-from designer.model import RobotParams
-from designer.pid import PidCoefficients, discretize, velocity_loop_matrix
-from designer.sampled import lowest_stable_rate, lqr_loop, spectral_radius
-from designer.step_plan import plan as step_plan
+from pipebot import __version__
+from pipebot.designer.config import Config
+from pipebot.designer.design_file import SCHEMA_VERSION, design_hash
+from pipebot.designer.fixedpoint import FixedPointDesign, choose, quantization_report
+from pipebot.designer.linearize import closed_form_ab, numerical_ab
+from pipebot.common.errors import DesignError
+from pipebot.designer.lqr import LqrResult, continuous_lqr, discrete_lqr
+from pipebot.designer.model import RobotParams
+from pipebot.designer.pid import PidCoefficients, discretize, velocity_loop_matrix
+from pipebot.designer.sampled import lowest_stable_rate, lqr_loop, spectral_radius
+from pipebot.designer.step_plan import plan as step_plan
 
 # Floats in design.json carry 10 significant digits and anything below
 # 1e-10 in magnitude is zero (every quantity here is a gain, pole or

@@ -10,8 +10,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from designer.errors import UserError
-from designer.paths import DEFAULT_DESIGN
+from pipebot.common.errors import UserError
+from pipebot.common.paths import DEFAULT_DESIGN
 
 SCHEMA_VERSION = 1
 

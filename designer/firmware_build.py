@@ -14,8 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from designer.errors import UserError
-from designer.paths import DEFAULT_BUILD_DIR
+from pipebot.common.errors import UserError
+from pipebot.common.paths import DEFAULT_BUILD_DIR
 
 MAKE_TIMEOUT_S = 300.0
 CORTEX_M_TARGETS = ("cortex-m3", "cortex-m4")
@@ -41,7 +41,7 @@ class Artifacts:
 
 def firmware_dir() -> Path:
     """The firmware sources (installed as ``pipebot_firmware``)."""
-    return Path(str(importlib.resources.files("pipebot_firmware")))
+    return Path(str(importlib.resources.files("pipebot.firmware")))
 
 
 def generated_hash(gen_dir: Path) -> str | None:
@@ -86,7 +86,7 @@ def build_firmware(doc: dict[str, Any], build_dir: str | Path = DEFAULT_BUILD_DI
     gen = build / "generated"
     regenerated = generated_hash(gen) != doc["design_hash"]
     if regenerated:
-        from designer.codegen import generate  # jinja2 and the templates: only when rendering
+        from pipebot.designer.codegen import generate  # jinja2 and the templates: only when rendering
 
         generate(doc, gen)
     if target in CORTEX_M_TARGETS:
@@ -120,7 +120,7 @@ def build_batch_library(doc: dict[str, Any], plant_dir: str | Path, plant_cflags
     build = Path(build_dir).resolve()
     gen = build / "generated"
     if generated_hash(gen) != doc["design_hash"]:
-        from designer.codegen import generate  # jinja2 and the templates: only when rendering
+        from pipebot.designer.codegen import generate  # jinja2 and the templates: only when rendering
 
         generate(doc, gen)
     if shutil.which(cc) is None:

@@ -30,10 +30,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from designer.config import Config
-from designer.errors import DesignError
-from designer.pid import PidCoefficients
-from designer.qformat import QFormat, format_for_range
+from pipebot.designer.config import Config
+from pipebot.common.errors import DesignError
+from pipebot.designer.pid import PidCoefficients
+from pipebot.designer.qformat import QFormat, format_for_range
 
 STATE_INPUTS = ("phi", "phidot", "psi", "psidot")
 STATE_WORD_MAX = (1 << 31) - 1  # I_i and D_i are int32 in the core

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 
-from designer.model import RobotParams, stabilizing_dynamics
+from pipebot.designer.model import RobotParams, stabilizing_dynamics
 
 # Central-difference step: the model is smooth (sines and cosines), so the
 # truncation error is O(h^2) ~ 1e-12 relative and round-off O(eps/h) ~ 1e-10.

@@ -9,7 +9,7 @@ import control
 import numpy as np
 import scipy.signal
 
-from designer.errors import DesignError
+from pipebot.common.errors import DesignError
 
 
 @dataclass(frozen=True)

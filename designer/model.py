@@ -26,7 +26,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from designer.config import Config, ConfigError
+from pipebot.designer.config import Config, ConfigError
 
 # Azimuth of each wheel's contact, measured from +y towards +z (Fig. 1b: three
 # arms at 120 degrees; wheel 1 in plane P1, wheels 2 and 3 seen in plane P2).

@@ -68,7 +68,7 @@ class Trace:
         """The C text of an operand: a symbol's name or an exact literal."""
         if isinstance(x, Sym):
             if x._trace is not self:
-                raise TraceError("designer.model_trace: an operation mixes symbols of two different traces")
+                raise TraceError("pipebot.designer.model_trace: an operation mixes symbols of two different traces")
             return x._name
         return c_literal(x)
 
@@ -151,7 +151,7 @@ class Sym:
     # Everything below has no branch-free C form, or would freeze a trace-time value.
     def _refuse(self, what: str) -> Any:
         raise TraceError(
-            f"designer.model_trace: {what} on the traced value {self._name} cannot become "
+            f"pipebot.designer.model_trace: {what} on the traced value {self._name} cannot become "
             "straight-line C (the C would not follow the Python); write the model without it")
 
     def __bool__(self) -> bool:
@@ -233,12 +233,12 @@ def c_literal(x: Any) -> str:
     accepted when that conversion is exact. Anything else raises TraceError.
     """
     if isinstance(x, bool) or not isinstance(x, Real):
-        raise TraceError(f"designer.model_trace: cannot trace an operation with {type(x).__name__} {x!r}")
+        raise TraceError(f"pipebot.designer.model_trace: cannot trace an operation with {type(x).__name__} {x!r}")
     if isinstance(x, int) and float(x) != x:
-        raise TraceError(f"designer.model_trace: the int {x} has no exact double")
+        raise TraceError(f"pipebot.designer.model_trace: the int {x} has no exact double")
     v = float(x)
     if not math.isfinite(v):
-        raise TraceError(f"designer.model_trace: the literal {v!r} is not finite")
+        raise TraceError(f"pipebot.designer.model_trace: the literal {v!r} is not finite")
     if v == 0.0:
         return "-0.0" if math.copysign(1.0, v) < 0 else "0.0"
     text = v.hex()  # e.g. 0x1.8000000000000p+1: C99 reads it back exactly

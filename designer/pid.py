@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from designer.config import Config
+from pipebot.designer.config import Config
 
 
 @dataclass(frozen=True)

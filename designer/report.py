@@ -5,7 +5,7 @@ from typing import Any
 
 import numpy as np
 
-from designer.design import Design
+from pipebot.designer.design import Design
 
 STATES = ("phi", "phidot", "psi", "psidot")
 

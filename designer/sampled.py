@@ -13,7 +13,7 @@ from typing import Callable
 
 import numpy as np
 
-from designer.lqr import zoh
+from pipebot.designer.lqr import zoh
 
 # The search for the lowest stable rate covers this band; a loop that is still
 # unstable at the top is reported as such.

@@ -11,7 +11,7 @@ import json
 import textwrap
 from typing import Any
 
-from designer.errors import UserError
+from pipebot.common.errors import UserError
 
 _STATES = ("phi", "phidot", "psi", "psidot")
 _INT16 = (-(1 << 15), (1 << 15) - 1)
@@ -31,7 +31,7 @@ def step_context(doc: dict[str, Any]) -> dict[str, Any]:
         designer/step_plan.py derives from the same numbers (another version
         wrote it): the step would not be what the record claims.
     """
-    from designer.step_plan import plan_from_doc
+    from pipebot.designer.step_plan import plan_from_doc
 
     fx = doc["fixed_point"]
     st = fx.get("specialised_step")

@@ -53,10 +53,10 @@ from dataclasses import dataclass, field
 from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any
 
-from designer.qformat import QFormat, saturate
+from pipebot.designer.qformat import QFormat, saturate
 
 if TYPE_CHECKING:  # the plan needs only the design's numbers: no numerics imported here
-    from designer.fixedpoint import FixedPointDesign
+    from pipebot.designer.fixedpoint import FixedPointDesign
 
 STATE_INPUTS = ("phi", "phidot", "psi", "psidot")
 

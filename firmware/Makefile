@@ -17,7 +17,7 @@
 # stale objects). The Cortex-M images count the instructions of whichever is
 # called.
 
-# pipebot's default build folder (designer/paths.py DEFAULT_BUILD_DIR), from this folder
+# pipebot's default build folder (common/paths.py DEFAULT_BUILD_DIR), from this folder
 BUILD ?= ../build/pipebot
 GEN ?= $(BUILD)/generated
 # GNU make defines CC=cc by default; pipebot's default is gcc.

@@ -8,10 +8,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from designer import __version__
+from pipebot import __version__
 from pipebot.commands import (build, can_hub, config_doc, design, faults, generate, hil, presets, report, reproduce,
                               scenarios, sweep, vcan)
-from designer.errors import UserError
+from pipebot.common.errors import UserError
 
 COMMANDS = (reproduce, faults, report, design, generate, build, hil, sweep, can_hub, vcan, presets, scenarios,
             config_doc)

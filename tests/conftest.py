@@ -11,7 +11,7 @@ import os
 
 import pytest
 
-from designer import config
+from pipebot.designer import config
 
 _DESELECTED: list[str] = []
 
@@ -42,7 +42,7 @@ def _box_wanted(session: pytest.Session) -> bool:
     if os.environ.get("PIPEBOT_VCAN_BOX") or not any(box_session.USES_IT in getattr(i, "fixturenames", ())
                                                      for i in session.items):
         return False
-    from hil.vcan import box
+    from pipebot.hil.vcan import box
     try:
         box.find_tools()
     except Exception:  # noqa: BLE001 - the fixture says what is missing (and fails in CI)
@@ -65,7 +65,7 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
         return
     pconf.stash[box_session.CHECKED] = True
     if _box_wanted(item.session):
-        from designer.design import make_design
+        from pipebot.designer.design import make_design
         pconf.stash[box_session.KEY] = box_session.BoxSession(make_design(config.load(preset="paper")))
 
 
@@ -91,5 +91,5 @@ def paper_config() -> config.Config:
 def paper_design(paper_config):
     # Imported here, not at the top: control and scipy take 10 s to import inside the vcan box,
     # and the SocketCAN tests there load a design.json instead.
-    from designer.design import make_design
+    from pipebot.designer.design import make_design
     return make_design(paper_config)

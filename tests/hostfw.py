@@ -63,9 +63,9 @@ def build_host(doc: dict[str, Any], root: Path, variant: str = "plain", cc: str 
     AssertionError
         The build failed or warned, or (sanitized, in CI) the probe failed.
     """
-    from designer.codegen import generate
-    from designer.errors import UserError
-    from designer.firmware_build import build_firmware
+    from pipebot.designer.codegen import generate
+    from pipebot.common.errors import UserError
+    from pipebot.designer.firmware_build import build_firmware
 
     if shutil.which(cc) is None:
         raise BuildSkipped(f"{cc} is not installed")

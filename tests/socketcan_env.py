@@ -16,10 +16,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from designer.design_file import canonical_json, load_design
-from designer.fileio import write_atomic
-from designer.firmware_build import Artifacts, build_firmware
-from hil.vcan import native
+from pipebot.designer.design_file import canonical_json, load_design
+from pipebot.common.fileio import write_atomic
+from pipebot.designer.firmware_build import Artifacts, build_firmware
+from pipebot.hil.vcan import native
 
 VCAN = os.environ.get("PIPEBOT_VCAN", "vcan0")
 PREBUILT_ENV = "PIPEBOT_PREBUILT"
@@ -84,6 +84,6 @@ def prebuilt_or_build(folder: Path) -> Prebuilt:
     got = prebuilt()
     if got is not None:
         return got
-    from designer import config
-    from designer.design import make_design
+    from pipebot.designer import config
+    from pipebot.designer.design import make_design
     return prebuild(make_design(config.load(preset="paper")), folder)

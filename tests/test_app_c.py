@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 
 import ctools
-from designer import config
-from designer.codegen import generate
-from designer.design import make_design
+from pipebot.designer import config
+from pipebot.designer.codegen import generate
+from pipebot.designer.design import make_design
 
 CORE = ctools.REPO / "firmware" / "core"
 POSIX = ctools.REPO / "firmware" / "ports" / "posix"

@@ -15,20 +15,20 @@ import numpy as np
 import pytest
 from hypothesis import example, given, settings, strategies as st
 
-from designer.errors import UserError
-from designer.firmware_build import build_firmware
-from designer.wire import STATES
-from hil.batch import clib
-from hil.batch.engine import RAW_NAMES, BatchEngine, frame_messages, raw_limits, run_batch
-from hil.batch.inputs import first_step_at, setpoint_segments, v_ref_column
-from hil.links.sil_library import SilApp, load_library
-from hil.links.sil_link import SilLink
-from hil.links.wire_codec import Wire
-from hil.results.recorder import NUMERIC_COLUMNS, Recorder
-from hil.robot import scenario as scenarios
-from hil.robot.scenario import InitialState, Scenario
-from hil.robot.sensors import EncoderSettings, ImuSettings, SensorSettings
-from hil.runners.lockstep import run_lockstep
+from pipebot.common.errors import UserError
+from pipebot.designer.firmware_build import build_firmware
+from pipebot.designer.wire import STATES
+from pipebot.hil.batch import clib
+from pipebot.hil.batch.engine import RAW_NAMES, BatchEngine, frame_messages, raw_limits, run_batch
+from pipebot.hil.batch.inputs import first_step_at, setpoint_segments, v_ref_column
+from pipebot.hil.links.sil_library import SilApp, load_library
+from pipebot.hil.links.sil_link import SilLink
+from pipebot.hil.links.wire_codec import Wire
+from pipebot.hil.results.recorder import NUMERIC_COLUMNS, Recorder
+from pipebot.hil.robot import scenario as scenarios
+from pipebot.hil.robot.scenario import InitialState, Scenario
+from pipebot.hil.robot.sensors import EncoderSettings, ImuSettings, SensorSettings
+from pipebot.hil.runners.lockstep import run_lockstep
 
 NOISY = """
 name = "noisy"
@@ -177,7 +177,7 @@ def test_one_robot_is_its_single_sil_run_bit_for_bit(name, doc, art, engine, tmp
 
 
 def compute_metrics(ref: Single, sc: Scenario) -> dict:
-    from hil.results.metrics import Trajectory, compute
+    from pipebot.hil.results.metrics import Trajectory, compute
 
     a = ref.arrays
     return compute(Trajectory.from_arrays(*(a[c] for c in NUMERIC_COLUMNS)), sc.metric_options)

@@ -23,9 +23,9 @@ import pytest
 
 import ctools
 import variants
-from designer import bittrue
-from designer.firmware_build import build_firmware
-from hil.links.sil_library import Coeffs, SilController, load_library
+from pipebot.designer import bittrue
+from pipebot.designer.firmware_build import build_firmware
+from pipebot.hil.links.sil_library import Coeffs, SilController, load_library
 
 STATES = ("phi", "phidot", "psi", "psidot")
 RANDOM_STATES = 100_000

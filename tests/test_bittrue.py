@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from designer import bittrue, config, controller
-from designer.design import make_design
+from pipebot.designer import bittrue, config, controller
+from pipebot.designer.design import make_design
 
 STATES = ("phi", "phidot", "psi", "psidot")
 # Float evaluation of the reference itself rounds at ~1e-15 N*m; the bound is ~1e-3.

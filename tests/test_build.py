@@ -7,11 +7,11 @@ import subprocess
 import pytest
 
 import ctools
-from designer import config
+from pipebot.designer import config
 from pipebot import cli
-from designer.design import make_design
-from designer.design_file import canonical_json
-from designer.firmware_build import build_firmware, firmware_dir
+from pipebot.designer.design import make_design
+from pipebot.designer.design_file import canonical_json
+from pipebot.designer.firmware_build import build_firmware, firmware_dir
 
 
 def source_tree_state() -> str:
@@ -84,8 +84,8 @@ def test_core_and_codec_have_no_floating_point():
 
 def test_ctrl_generic_builds_the_generic_step_into_folders_of_its_own(paper_design, tmp_path):
     """Default: the application calls pb_ctrl_step_design_q; CTRL=generic (ctrl="generic") pb_ctrl_step_q."""
-    from designer.errors import UserError
-    from hil.links.sil_library import load_library
+    from pipebot.common.errors import UserError
+    from pipebot.hil.links.sil_library import load_library
 
     default = build_firmware(paper_design.doc, tmp_path, "gcc", targets=("sil",))
     generic = build_firmware(paper_design.doc, tmp_path, "gcc", targets=("sil",), ctrl="generic")

@@ -23,8 +23,8 @@ from pathlib import Path
 import can
 import pytest
 
-from hil.links import can_hub
-from hil.links.can_hub import CanHub
+from pipebot.hil.links import can_hub
+from pipebot.hil.links.can_hub import CanHub
 
 HOST = "127.0.0.1"
 FRAME_RE = re.compile(r"< frame ([0-9A-F]{3}|[0-9A-F]{8}) (\d+)\.(\d{6}) ((?:[0-9A-F]{2})*) >")
@@ -559,7 +559,7 @@ def _read_line(proc: subprocess.Popen, timeout: float) -> str:
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_cli_prints_the_listening_line_serves_and_exits_0_on_signal(sig):
-    proc = subprocess.Popen([sys.executable, "-m", "hil.links.can_hub", "--port", "0"],
+    proc = subprocess.Popen([sys.executable, "-m", "pipebot.hil.links.can_hub", "--port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         line = _read_line(proc, timeout=20.0)
@@ -589,7 +589,7 @@ def test_cli_prints_the_listening_line_serves_and_exits_0_on_signal(sig):
 def test_cli_port_in_use_is_one_line_and_exit_2():
     with socket.create_server((HOST, 0)) as taken:
         port = taken.getsockname()[1]
-        proc = subprocess.run([sys.executable, "-m", "hil.links.can_hub", "--port", str(port)],
+        proc = subprocess.run([sys.executable, "-m", "pipebot.hil.links.can_hub", "--port", str(port)],
                               capture_output=True, timeout=20.0)
     assert proc.returncode == 2
     assert proc.stdout == b""

@@ -32,9 +32,9 @@ import can
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from hil.links.can_hub import MAX_COMMAND, CanHub
-from hil.links.can_link import CanLink
-from hil.links.link import LinkError
+from pipebot.hil.links.can_hub import MAX_COMMAND, CanHub
+from pipebot.hil.links.can_link import CanLink
+from pipebot.hil.links.link import LinkError
 
 HOST = "127.0.0.1"
 FRAME_RE = re.compile(rb"< frame 321 \d+\.\d{6} ([0-9A-F]{8}) >")
@@ -364,7 +364,7 @@ def _rss_kib(pid: int) -> tuple[int, int]:
 
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc to read the hub's RSS")
 def test_the_hub_process_stays_within_its_memory_bound_under_every_attack_at_once():
-    hub = subprocess.Popen([sys.executable, "-m", "hil.links.can_hub", "--port", "0"],
+    hub = subprocess.Popen([sys.executable, "-m", "pipebot.hil.links.can_hub", "--port", "0"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     stalled: list[socket.socket] = []
     try:
@@ -442,7 +442,7 @@ def test_a_broken_hub_connection_is_one_line_for_the_harness():
 
 def test_an_internal_error_serving_one_client_costs_that_client_only(hub, monkeypatch):
     """A bug in serving one client (injected: a command that raises) closes it, not the bus."""
-    from hil.links.can_hub import client as client_module
+    from pipebot.hil.links.can_hub import client as client_module
 
     real = client_module.Client.command
 

@@ -15,9 +15,9 @@ import pytest
 from can.interfaces.socketcand import socketcand as pc_socketcand
 from hypothesis import given, strategies as st
 
-from hil.links.can_hub.bus import Bus
-from hil.links.can_hub.client import BCM, NOBUS, RAW, Client
-from hil.links.can_hub.protocol import (CLASSIC_LENGTHS, FD_LENGTHS, MAX_COMMAND, OVERLONG, Bcmmode,
+from pipebot.hil.links.can_hub.bus import Bus
+from pipebot.hil.links.can_hub.client import BCM, NOBUS, RAW, Client
+from pipebot.hil.links.can_hub.protocol import (CLASSIC_LENGTHS, FD_LENGTHS, MAX_COMMAND, OVERLONG, Bcmmode,
                                         Echo, ElementReader, FdSend, Malformed, Open, Overlong,
                                         Rawmode, Send, command_tokens, frame_element, id_text,
                                         parse_command, parse_data, parse_id, timestamp_text)

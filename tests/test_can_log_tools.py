@@ -23,10 +23,10 @@ import can
 import cantools
 import pytest
 
-from designer.firmware_build import build_firmware
-from hil.results.recorder import Recorder
-from hil.robot import scenario as scenarios
-from hil.runners.session import TransportOptions, run
+from pipebot.designer.firmware_build import build_firmware
+from pipebot.hil.results.recorder import Recorder
+from pipebot.hil.robot import scenario as scenarios
+from pipebot.hil.runners.session import TransportOptions, run
 
 TIMEOUT_S = 60.0
 STEPS = 300

@@ -21,7 +21,7 @@ import yaml
 
 import ctools
 from socketcan_env import BOX_PLUGIN_TRANSPORT, HIL_SOCKETCAN_ARGS, PLUGIN_EXAMPLES_ARGS
-from hil.vcan import box, native
+from pipebot.hil.vcan import box, native
 
 CI = ctools.REPO / "examples" / "ci"
 BOX_PACKAGES = set(box.APT_LINE.split()) - {"apt-get", "install", "--no-install-recommends"}

@@ -20,7 +20,7 @@ import warnings
 import pytest
 
 import ctools
-from designer import bittrue
+from pipebot.designer import bittrue
 
 
 def _bench():
@@ -187,7 +187,7 @@ def test_the_breakdown_adds_up_and_names_the_derivative_kick(paper_design):
 
 def test_the_recording_reader_gives_the_steps_the_firmware_ran(paper_design, tmp_path):
     """paper-3 over sil, read back from can.log: 2,000 steps whose torques the bit-true model reproduces."""
-    from designer.codegen import generate
+    from pipebot.designer.codegen import generate
 
     b = _bench()
     generate(paper_design.doc, tmp_path / "generated")

@@ -9,12 +9,12 @@ from pathlib import Path
 
 import pytest
 
-from designer import config
-from designer.errors import ConfigError
-from hil.faults import spec
-from hil.results.metrics import MetricOptions
-from hil.robot import scenario
-from hil.robot.sensors import EncoderSettings, ImuSettings
+from pipebot.designer import config
+from pipebot.common.errors import ConfigError
+from pipebot.hil.faults import spec
+from pipebot.hil.results.metrics import MetricOptions
+from pipebot.hil.robot import scenario
+from pipebot.hil.robot.sensors import EncoderSettings, ImuSettings
 from pipebot import cli
 from pipebot.commands import config_doc
 

@@ -9,7 +9,7 @@ import tomllib
 
 import pytest
 
-from designer import config
+from pipebot.designer import config
 from pipebot import cli
 
 PAPER = config.preset_text("paper")

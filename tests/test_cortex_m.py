@@ -20,9 +20,9 @@ import subprocess
 import pytest
 
 import ctools
-from designer import config
-from designer.design import make_design
-from designer.errors import UserError
+from pipebot.designer import config
+from pipebot.designer.design import make_design
+from pipebot.common.errors import UserError
 
 TARGETS = ("cortex-m3", "cortex-m4")
 FIRMWARE = ctools.REPO / "firmware"
@@ -68,7 +68,7 @@ def images(design, tmp_path_factory):
     _tool("arm-none-eabi-gcc")
     if shutil.which("make") is None:
         pytest.skip("make is not installed")
-    from designer.firmware_build import build_firmware
+    from pipebot.designer.firmware_build import build_firmware
 
     root = tmp_path_factory.mktemp("cortex-m")
     out = {}
@@ -180,8 +180,8 @@ def test_the_app_reaches_the_step_only_through_the_instruction_counter(images, t
 
 
 def test_the_pil_frame_ids_are_not_in_the_dbc(images):
-    from hil.links import pil
-    from hil.links.wire_codec import Wire
+    from pipebot.hil.links import pil
+    from pipebot.hil.links.wire_codec import Wire
 
     wire = Wire(images["cortex-m3"].generated / "pipebot.dbc")
     used = {m.can_id & 0xFF for m in wire.by_name.values()}
@@ -189,14 +189,14 @@ def test_the_pil_frame_ids_are_not_in_the_dbc(images):
 
 
 def test_an_unknown_target_is_one_clear_error(design, tmp_path):
-    from designer.firmware_build import build_firmware
+    from pipebot.designer.firmware_build import build_firmware
 
     with pytest.raises(UserError, match="--target cortex-m7: choose one of host, cortex-m3, cortex-m4"):
         build_firmware(design.doc, tmp_path, target="cortex-m7")
 
 
 def test_a_missing_arm_compiler_is_one_clear_error(design, tmp_path, monkeypatch):
-    from designer import firmware_build
+    from pipebot.designer import firmware_build
 
     real = shutil.which
     monkeypatch.setattr(firmware_build.shutil, "which",

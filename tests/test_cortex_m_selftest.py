@@ -34,9 +34,9 @@ from pathlib import Path
 import pytest
 
 import ctools
-from designer import bittrue
-from designer.codegen import generate
-from hil.links.pil import ticks_to_instructions
+from pipebot.designer import bittrue
+from pipebot.designer.codegen import generate
+from pipebot.hil.links.pil import ticks_to_instructions
 
 FIRMWARE = ctools.REPO / "firmware"
 CORES = ("cortex-m3", "cortex-m4")

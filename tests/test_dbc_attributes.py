@@ -6,9 +6,9 @@ import json
 import cantools
 import pytest
 
-from designer.codegen import SEND_EVERY_PERIODS, cycle_times_ms, generate
-from hil.links import link_budget
-from hil.links.wire_codec import Wire
+from pipebot.designer.codegen import SEND_EVERY_PERIODS, cycle_times_ms, generate
+from pipebot.hil.links import link_budget
+from pipebot.hil.links.wire_codec import Wire
 
 
 @pytest.fixture(scope="module")

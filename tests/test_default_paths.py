@@ -2,7 +2,7 @@
 
 setuptools builds a source tree in its ``build/`` (``build/lib``, ``build/bdist.<platform>``,
 ``build/temp.<platform>-<version>``, ``build/scripts-<version>``); pipebot writes under
-``build/pipebot/`` (designer/paths.py), so either can be cleared, rebuilt or go stale without touching
+``build/pipebot/`` (common/paths.py), so either can be cleared, rebuilt or go stale without touching
 the other.
 """
 from __future__ import annotations
@@ -15,10 +15,10 @@ import sys
 import zipfile
 from pathlib import Path
 
-from designer.design_file import canonical_json
-from designer.fileio import write_atomic
-from designer.firmware_build import build_firmware
-from designer.paths import DEFAULT_BUILD_DIR, DEFAULT_DESIGN, DEFAULT_GENERATED
+from pipebot.designer.design_file import canonical_json
+from pipebot.common.fileio import write_atomic
+from pipebot.designer.firmware_build import build_firmware
+from pipebot.common.paths import DEFAULT_BUILD_DIR, DEFAULT_DESIGN, DEFAULT_GENERATED
 from pipebot.cli import build_parser
 
 REPO = Path(__file__).resolve().parent.parent

@@ -14,17 +14,17 @@ import numpy as np
 import pytest
 import serial
 
-from designer.errors import UserError
-from designer.firmware_build import build_firmware
-from hil.faults.link_faults import flip_bits
-from hil.links.firmware_proc import FirmwareProcess
-from hil.robot import scenario as scenarios
-from hil.runners.faults import fault_scenarios
-from hil.runners.lockstep import Hold
+from pipebot.common.errors import UserError
+from pipebot.designer.firmware_build import build_firmware
+from pipebot.hil.faults.link_faults import flip_bits
+from pipebot.hil.links.firmware_proc import FirmwareProcess
+from pipebot.hil.robot import scenario as scenarios
+from pipebot.hil.runners.faults import fault_scenarios
+from pipebot.hil.runners.lockstep import Hold
 
 LOSSY_TIMEOUT_S = 0.1  # --answer-timeout over a link known to lose frames
-from hil.runners.reproduce import PIL_CORE, pil_missing
-from hil.runners.session import TransportOptions, run
+from pipebot.hil.runners.reproduce import PIL_CORE, pil_missing
+from pipebot.hil.runners.session import TransportOptions, run
 
 STEADY = """
 name = "{name}"

@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import pytest
 
-from hil.faults.spec import DEFAULT_HOLD_PERIODS, KINDS, FaultPlan, parse
-from hil.robot import scenario as scenarios
-from hil.robot.scenario import ScenarioError
+from pipebot.hil.faults.spec import DEFAULT_HOLD_PERIODS, KINDS, FaultPlan, parse
+from pipebot.hil.robot import scenario as scenarios
+from pipebot.hil.robot.scenario import ScenarioError
 
 BASE = """
 name = "t"
@@ -129,7 +129,7 @@ def test_fault_metrics_are_known_to_checks():
 
 
 def test_parse_directly_rejects_a_non_table_actuators():
-    from hil.faults.spec import FaultSpecError
+    from pipebot.hil.faults.spec import FaultSpecError
 
     with pytest.raises(FaultSpecError, match="actuators: must be a table"):
         parse([], 3, 1.0)

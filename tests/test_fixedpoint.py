@@ -8,10 +8,10 @@ import math
 import pytest
 from hypothesis import given, strategies as st
 
-from designer import bittrue, config, fixedpoint
-from designer.design import make_design
-from designer.errors import DesignError
-from designer.qformat import QFormat, format_for_range, saturate, shift_round
+from pipebot.designer import bittrue, config, fixedpoint
+from pipebot.designer.design import make_design
+from pipebot.common.errors import DesignError
+from pipebot.designer.qformat import QFormat, format_for_range, saturate, shift_round
 
 
 @pytest.mark.parametrize("rng,name", [(0.8, "Q0.15"), (20.0, "Q5.10"), (1.0, "Q1.14"), (15.0, "Q4.11"),

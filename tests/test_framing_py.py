@@ -17,8 +17,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import ctools
-from hil.links import framing
-from hil.links.framing import Frame, FrameParser, encode_frame, seq_gap
+from pipebot.hil.links import framing
+from pipebot.hil.links.framing import Frame, FrameParser, encode_frame, seq_gap
 
 u8 = st.integers(0, 255)
 data_field = st.binary(min_size=0, max_size=framing.MAX_DATA)

@@ -18,7 +18,7 @@ import sys
 import pytest
 
 import ctools
-from designer.codegen import generate
+from pipebot.designer.codegen import generate
 
 sys.path.insert(0, str(ctools.REPO / "firmware" / "fuzz"))
 import fuzz_run  # noqa: E402

@@ -22,9 +22,9 @@ import socket
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from hil.links import framing
-from hil.links.can_hub.client import BCM, NOBUS, RAW, Client
-from hil.links.can_hub.protocol import (MAX_CHANNEL_NAME, MAX_COMMAND, ElementReader, Malformed,
+from pipebot.hil.links import framing
+from pipebot.hil.links.can_hub.client import BCM, NOBUS, RAW, Client
+from pipebot.hil.links.can_hub.protocol import (MAX_CHANNEL_NAME, MAX_COMMAND, ElementReader, Malformed,
                                         Open, Overlong, command_tokens, parse_command)
 
 FUZZ = settings(max_examples=300, deadline=None)

@@ -12,10 +12,10 @@ import pytest
 import ctools
 import variants
 from pipebot import cli
-from designer.codegen import OUTPUTS, render
-from designer.codegen import generate
-from designer.design_file import load_design
-from designer.errors import UserError
+from pipebot.designer.codegen import OUTPUTS, render
+from pipebot.designer.codegen import generate
+from pipebot.designer.design_file import load_design
+from pipebot.common.errors import UserError
 
 GOLDEN = Path(__file__).parent / "golden" / "paper"
 

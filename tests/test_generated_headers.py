@@ -17,7 +17,7 @@ import cantools
 import pytest
 
 import ctools
-from designer.codegen import OUTPUTS, generate
+from pipebot.designer.codegen import OUTPUTS, generate
 
 TIMEOUT_S = 60.0
 

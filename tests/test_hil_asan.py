@@ -31,9 +31,9 @@ import pytest
 
 import ctools
 import hostfw
-from designer.firmware_build import Artifacts, build_firmware
-from hil.robot import scenario as scenarios
-from hil.runners.session import TransportOptions, run
+from pipebot.designer.firmware_build import Artifacts, build_firmware
+from pipebot.hil.robot import scenario as scenarios
+from pipebot.hil.runners.session import TransportOptions, run
 
 SCENARIOS = ("paper-1", "paper-2", "paper-3")
 CC = "clang"

@@ -9,19 +9,19 @@ import xml.etree.ElementTree as ET
 import can
 import pytest
 
-from designer import config
-from designer.design import make_design
-from designer.errors import UserError
-from designer.firmware_build import build_firmware
-from hil.links import link_budget
-from hil.robot import scenario as scenarios
-from hil.links.firmware_proc import FirmwareError, FirmwareProcess
-from hil.links.serial_link import SerialLink
-from hil.runners.lockstep import ANSWER_TIMEOUT_S, HashMismatch, HilError, run_lockstep
-from hil.results.recorder import COLUMNS, Recorder
-from hil.runners.session import TransportOptions, run
-from hil.links.sil_library import SilApp, load_library
-from hil.links.wire_codec import Wire
+from pipebot.designer import config
+from pipebot.designer.design import make_design
+from pipebot.common.errors import UserError
+from pipebot.designer.firmware_build import build_firmware
+from pipebot.hil.links import link_budget
+from pipebot.hil.robot import scenario as scenarios
+from pipebot.hil.links.firmware_proc import FirmwareError, FirmwareProcess
+from pipebot.hil.links.serial_link import SerialLink
+from pipebot.hil.runners.lockstep import ANSWER_TIMEOUT_S, HashMismatch, HilError, run_lockstep
+from pipebot.hil.results.recorder import COLUMNS, Recorder
+from pipebot.hil.runners.session import TransportOptions, run
+from pipebot.hil.links.sil_library import SilApp, load_library
+from pipebot.hil.links.wire_codec import Wire
 
 import serial
 
@@ -75,7 +75,7 @@ def test_run_folder_has_every_result(runs, paper_design):
     assert sum(1 for m in frames if m.arbitration_id == 0x120) == 300
     asc = list(can.LogReader(str(f / "can.asc")))
     assert len(asc) == len(frames)
-    from hil.links.serial_link import read_frame_log
+    from pipebot.hil.links.serial_link import read_frame_log
     log = read_frame_log(f / "serial_frames.log")
     assert sum(1 for _, d, _ in log if d == "rx") >= 300
 
@@ -176,7 +176,7 @@ def test_python_can_logger_records_a_run_over_the_hub(paper_design, art, short_s
     import signal
     import subprocess
     import sys
-    from hil.links.can_hub import CanHub
+    from pipebot.hil.links.can_hub import CanHub
     hub = CanHub("127.0.0.1", 0)
     hub.start()
     log = tmp_path / "logger.log"
@@ -204,7 +204,7 @@ def test_python_can_logger_records_a_run_over_the_hub(paper_design, art, short_s
 @pytest.mark.parametrize("name", ["paper-1", "paper-2", "paper-3"])
 def test_pil_torques_equal_sil_bit_for_bit(paper_design, art, name, tmp_path):
     """The emulated Cortex-M3 (QEMU) answers every step of the paper's scenarios exactly as the SIL library."""
-    from hil.runners.reproduce import pil_missing
+    from pipebot.hil.runners.reproduce import pil_missing
     missing = pil_missing()
     if missing:
         pytest.skip(missing)

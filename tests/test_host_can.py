@@ -38,9 +38,9 @@ import pytest
 import ctools
 import hostfw
 from socketcan_env import VCAN, prebuilt_or_build
-from designer import bittrue, config
-from hil.links.can_hub import CanHub
-from hil.links.wire_codec import Wire
+from pipebot.designer import bittrue, config
+from pipebot.hil.links.can_hub import CanHub
+from pipebot.hil.links.wire_codec import Wire
 
 HOST = "127.0.0.1"
 CHANNEL = "vcan0"
@@ -69,7 +69,7 @@ HANDSHAKE_S = _header_ms("PB_SOCKETCAND_HANDSHAKE_MS")
 
 @pytest.fixture(scope="module")
 def design():
-    from designer.design import make_design  # here: control takes 10 s to import inside the vcan box
+    from pipebot.designer.design import make_design  # here: control takes 10 s to import inside the vcan box
     return make_design(config.load(preset="paper"))
 
 

@@ -23,10 +23,10 @@ import pytest
 import ctools
 from hostfw import (LockstepSteps, by_name as _by_name, check_link_silence_goes_safe_and_back,
                     random_inputs as _random_inputs, read_line as _read_line, torques as _torques)
-from designer import bittrue, config
-from designer.codegen import generate
-from designer.design import make_design
-from hil.links import framing
+from pipebot.designer import bittrue, config
+from pipebot.designer.codegen import generate
+from pipebot.designer.design import make_design
+from pipebot.hil.links import framing
 
 serial = pytest.importorskip("serial", reason="pyserial is needed to talk to the pty")
 

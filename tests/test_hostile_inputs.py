@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from designer.errors import UserError
-from hil.results.run_folder import MAX_SLUG_CHARS, default_run_folder, safe_slug
+from pipebot.common.errors import UserError
+from pipebot.hil.results.run_folder import MAX_SLUG_CHARS, default_run_folder, safe_slug
 
 HOSTILE = Path(__file__).parent / "hostile"
 SCENARIOS = sorted((HOSTILE / "scenarios").glob("*.toml"))
@@ -189,8 +189,8 @@ def test_safe_slug_keeps_safe_names_and_separates_cleaned_ones():
 
 def test_reproduce_names_its_run_folders_with_safe_slug():
     """hil/runners/reproduce.py builds run folders through the same function as pipebot hil."""
-    from hil.results.run_folder import safe_slug
-    from hil.runners.reproduce import run_folder_name
+    from pipebot.hil.results.run_folder import safe_slug
+    from pipebot.hil.runners.reproduce import run_folder_name
 
     for name, transport in (("../../etc", "sil"), ("a/b", "can"), ("paper-1", "..")):
         got = run_folder_name(name, transport)
@@ -209,7 +209,7 @@ class CountingProfile(tuple):
 
 def test_setpoint_lookup_does_not_rebuild_the_profile_per_call():
     """A 100k-step profile took 6x longer than it should: setpoint() rebuilt its list of times on every call."""
-    from hil.robot import scenario
+    from pipebot.hil.robot import scenario
 
     steps = 100_000
     text = GOOD_SCENARIO.replace("NAME", "long").replace("duration_s = 0.05", "duration_s = 100.0").replace(
@@ -226,7 +226,7 @@ def test_setpoint_lookup_does_not_rebuild_the_profile_per_call():
 
 def test_the_step_count_is_bounded_both_ways():
     """0 or 1 periods would evaluate no check (a vacuous pass); 10^7 would run for hours and fill the memory."""
-    from hil.robot.scenario import MAX_STEPS, ScenarioError, parse
+    from pipebot.hil.robot.scenario import MAX_STEPS, ScenarioError, parse
 
     one = parse(GOOD_SCENARIO.replace("NAME", "s").replace("0.05", "0.001"), "s")
     with pytest.raises(ScenarioError, match="is 1 control periods at 1000 Hz: nothing could be checked"):
@@ -240,9 +240,9 @@ def test_the_step_count_is_bounded_both_ways():
 
 def test_a_diverging_plant_is_one_line_naming_the_value_and_the_time(earlier):
     """A flow the scenario file may not hold (1e300 m/s), given through the library: the NaN wheel speed is told."""
-    from designer.design_file import load_design
-    from hil.robot.plant import HIL_SUBSTEPS, Plant, params_from_design
-    from hil.robot.sensors import PlantDiverged, Sensors
+    from pipebot.designer.design_file import load_design
+    from pipebot.hil.robot.plant import HIL_SUBSTEPS, Plant, params_from_design
+    from pipebot.hil.robot.sensors import PlantDiverged, Sensors
 
     doc = load_design(earlier[0] / "design" / "design.json")
     plant = Plant(dataclasses.replace(params_from_design(doc), flow_velocity_mps=1e300), np.zeros(6), HIL_SUBSTEPS)
@@ -258,7 +258,7 @@ def test_a_diverging_plant_is_one_line_naming_the_value_and_the_time(earlier):
 
 
 def test_a_nan_the_harness_would_send_is_one_line_naming_the_signal(earlier):
-    from hil.links.wire_codec import EncodeError, Wire
+    from pipebot.hil.links.wire_codec import EncodeError, Wire
 
     wire = Wire(earlier[0] / "build" / "generated" / "pipebot.dbc")
     for bad in (float("nan"), float("inf"), None):

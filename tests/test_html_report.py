@@ -16,7 +16,7 @@ import pytest
 
 import markdown_tables
 from chromium import SCREENSHOT, assert_renders, open_page, table
-from hil.results.html_report import REPORT, write_report
+from pipebot.hil.results.html_report import REPORT, write_report
 from pipebot import cli
 
 

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from designer.firmware_build import build_firmware
-from hil.links.firmware_proc import terminate
+from pipebot.designer.firmware_build import build_firmware
+from pipebot.hil.links.firmware_proc import terminate
 from pipebot import cli
 
 TIMEOUT_S = 120.0
@@ -69,7 +69,7 @@ def built(tmp_path_factory, paper_design):
 def test_version_imports_nothing_heavy_and_no_harness(tmp_path):
     r = imported_by(tmp_path, "--version")
     assert r["code"] == 0 and "pipebot.cli" in r["modules"]
-    assert forbidden_in(r["modules"], HEAVY + ("hil", "designer.config", "designer.design")) == []
+    assert forbidden_in(r["modules"], HEAVY + ("hil", "pipebot.designer.config", "pipebot.designer.design")) == []
 
 
 def test_a_planted_import_is_caught(tmp_path):
@@ -81,9 +81,9 @@ def test_a_planted_import_is_caught(tmp_path):
 
 def test_presets_imports_the_config_but_not_the_numerics(tmp_path):
     r = imported_by(tmp_path, "presets")
-    assert r["code"] == 0 and "designer.config" in r["modules"]
+    assert r["code"] == 0 and "pipebot.designer.config" in r["modules"]
     assert forbidden_in(r["modules"], ("control", "scipy", "matplotlib", "can", "cantools", "jinja2", "serial",
-                                       "hil", "designer.design", "designer.lqr")) == []
+                                       "hil", "pipebot.designer.design", "pipebot.designer.lqr")) == []
 
 
 def test_can_hub_help_imports_nothing_heavy(tmp_path):
@@ -102,8 +102,8 @@ def test_a_started_can_hub_imports_the_hub_only(tmp_path):
     finally:
         terminate(proc, TIMEOUT_S)  # SIGTERM, then SIGKILL: bounded
     r = json.loads(out.read_text())
-    assert r["code"] == 0 and "hil.links.can_hub" in r["modules"]
-    assert forbidden_in(r["modules"], HEAVY + ("designer.config", "hil.runners", "hil.robot")) == []
+    assert r["code"] == 0 and "pipebot.hil.links.can_hub" in r["modules"]
+    assert forbidden_in(r["modules"], HEAVY + ("pipebot.designer.config", "pipebot.hil.runners", "pipebot.hil.robot")) == []
 
 
 def test_hil_over_sil_imports_neither_python_control_nor_scipy_nor_matplotlib(tmp_path, built):
@@ -113,15 +113,15 @@ def test_hil_over_sil_imports_neither_python_control_nor_scipy_nor_matplotlib(tm
                     "--design", str(built / "design.json"), "--build-dir", str(built / "build"))
     # exit status 1: a check failed (paper-3's "torques converge within 0.02 s" does not hold); 2 would be an error
     assert r["code"] in (0, 1) and (tmp_path / "run" / "fig4.png").stat().st_size > 10_000
-    assert {"hil.runners.lockstep", "hil.links.sil_link", "numpy", "cantools"} <= set(r["modules"])
-    assert forbidden_in(r["modules"], ("control", "scipy", "matplotlib", "serial", "jinja2", "hil.links.can_hub",
-                                       "hil.links.pil", "designer.design", "designer.lqr")) == []
+    assert {"pipebot.hil.runners.lockstep", "pipebot.hil.links.sil_link", "numpy", "cantools"} <= set(r["modules"])
+    assert forbidden_in(r["modules"], ("control", "scipy", "matplotlib", "serial", "jinja2", "pipebot.hil.links.can_hub",
+                                       "pipebot.hil.links.pil", "pipebot.designer.design", "pipebot.designer.lqr")) == []
 
 
 def test_design_imports_the_numerics_and_no_harness(tmp_path):
     r = imported_by(tmp_path, "design", "-o", str(tmp_path / "build"))
     assert r["code"] == 0
-    assert {"control", "scipy.signal", "designer.lqr"} <= set(r["modules"])
+    assert {"control", "scipy.signal", "pipebot.designer.lqr"} <= set(r["modules"])
     assert forbidden_in(r["modules"], ("hil", "can", "cantools", "jinja2", "serial")) == []
 
 
@@ -132,7 +132,7 @@ def _options(parser: argparse.ArgumentParser) -> list[tuple]:
 def test_pipebot_can_hub_declares_the_hubs_own_options():
     """pipebot/commands/can_hub.py repeats hil.links.can_hub.add_arguments (so that the parser does not import
     the hub): they must not drift apart."""
-    from hil.links import can_hub
+    from pipebot.hil.links import can_hub
 
     sub = next(a for a in cli.build_parser()._actions if a.dest == "command").choices["can-hub"]
     hub = argparse.ArgumentParser()

@@ -17,10 +17,19 @@ ROOT = Path(__file__).resolve().parent.parent
 
 # package -> the top-level packages of this project it must never import
 FORBIDDEN = {
-    "designer": {"hil", "pipebot"},
-    "hil": {"pipebot"},
+    "common": {"designer", "hil", "cli"},
+    "designer": {"hil", "cli"},
+    "hil": {"cli"},
 }
-OURS = {"designer", "hil", "pipebot"}
+OURS = {"common", "designer", "hil", "pipebot"}
+CLI = {"cli", "commands", "pytest_plugin", "__main__"}
+
+
+def _floor(module: str) -> str:
+    parts = module.split(".")
+    if parts[0] != "pipebot" or len(parts) == 1:
+        return parts[0]
+    return "cli" if parts[1] in CLI else parts[1]
 
 
 def imported_packages(path: Path) -> set[tuple[int, str]]:
@@ -29,9 +38,9 @@ def imported_packages(path: Path) -> set[tuple[int, str]]:
     found = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            found |= {(node.lineno, a.name.split(".")[0]) for a in node.names}
+            found |= {(node.lineno, _floor(a.name)) for a in node.names}
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            found.add((node.lineno, node.module.split(".")[0]))
+            found.add((node.lineno, _floor(node.module)))
     return found
 
 
@@ -55,7 +64,7 @@ def test_the_check_sees_a_wrong_arrow(tmp_path, monkeypatch):
     fake.mkdir()
     (fake / "x.py").write_text("def f():\n    from pipebot.cli import main\n    return main\n")
     monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
-    assert violations("hil") == ["hil/x.py:2 imports pipebot"]
+    assert violations("hil") == ["hil/x.py:2 imports cli"]
 
 
 def test_relative_imports_are_not_used():

@@ -14,14 +14,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from designer.firmware_build import build_firmware
-from hil.links.sil_library import SilApp, load_library
-from hil.links.sil_link import SilLink
-from hil.links.wire_codec import Wire
-from hil.results.recorder import Recorder
-from hil.robot import scenario as scenarios
-from hil.robot.sensors import EncoderSettings, ImuSettings, SensorSettings
-from hil.runners.lockstep import HilError, run_lockstep
+from pipebot.designer.firmware_build import build_firmware
+from pipebot.hil.links.sil_library import SilApp, load_library
+from pipebot.hil.links.sil_link import SilLink
+from pipebot.hil.links.wire_codec import Wire
+from pipebot.hil.results.recorder import Recorder
+from pipebot.hil.robot import scenario as scenarios
+from pipebot.hil.robot.sensors import EncoderSettings, ImuSettings, SensorSettings
+from pipebot.hil.runners.lockstep import HilError, run_lockstep
 
 FILES = ("trajectories.csv", "can.log", "can.asc")
 

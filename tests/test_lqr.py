@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from designer import config
-from designer.design import make_design
-from designer.errors import DesignError
-from designer.linearize import closed_form_ab, numerical_ab
-from designer.lqr import continuous_lqr, discrete_lqr
-from designer.model import RobotParams
+from pipebot.designer import config
+from pipebot.designer.design import make_design
+from pipebot.common.errors import DesignError
+from pipebot.designer.linearize import closed_form_ab, numerical_ab
+from pipebot.designer.lqr import continuous_lqr, discrete_lqr
+from pipebot.designer.model import RobotParams
 
 # Section 5 of the paper, as printed: the reference, not an input.
 PUBLISHED_K = np.array([[0, 0, -11.5470, -2.5889],

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from hil.results.metrics import METRICS, Check, MetricOptions, Trajectory, compute, evaluate
+from pipebot.hil.results.metrics import METRICS, Check, MetricOptions, Trajectory, compute, evaluate
 
 DT = 1e-4
 

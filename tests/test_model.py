@@ -5,10 +5,10 @@ import math
 
 import numpy as np
 
-import designer.model as designer_model
+import pipebot.designer.model as designer_model
 from hypothesis import given, settings, strategies as st
 
-from designer.model import RobotParams, derivatives, drag_force, rotation, tilt_moments, wheel_speeds
+from pipebot.designer.model import RobotParams, derivatives, drag_force, rotation, tilt_moments, wheel_speeds
 
 angles = st.floats(-0.6, 0.6)
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from designer import config
-from designer.controller import FloatControllerState, step
-from designer.pid import discretize
+from pipebot.designer import config
+from pipebot.designer.controller import FloatControllerState, step
+from pipebot.designer.pid import discretize
 
 ZERO_K = np.zeros((3, 4))
 R = 0.05

@@ -35,13 +35,13 @@ import pytest
 
 import ctools
 import hostfw
-from designer import bittrue, config
-from designer.design import make_design
-from designer.errors import UserError
-from hil.links import pil
-from hil.links.framing import Frame, encode_frame
-from hil.links.serial_link import SerialLink, read_frame_log
-from hil.links.wire_codec import Wire
+from pipebot.designer import bittrue, config
+from pipebot.designer.design import make_design
+from pipebot.common.errors import UserError
+from pipebot.hil.links import pil
+from pipebot.hil.links.framing import Frame, encode_frame
+from pipebot.hil.links.serial_link import SerialLink, read_frame_log
+from pipebot.hil.links.wire_codec import Wire
 
 pytest.importorskip("serial", reason="pyserial is needed for the socket:// port")
 
@@ -75,7 +75,7 @@ def design():
 def built(design, tmp_path_factory):
     """(target -> ELF, Wire, build root) for both cores."""
     _need_all()
-    from designer.firmware_build import build_firmware
+    from pipebot.designer.firmware_build import build_firmware
 
     root = tmp_path_factory.mktemp("pil")
     elfs = {}
@@ -327,7 +327,7 @@ def test_garbage_and_damaged_frames_are_dropped_counted_and_survived(built, desi
         for cut in (2, 5):  # truncated frames, ended early by a delimiter
             lost += 1
             junk += frame(imu.can_id & 0xFF, good)[:cut] + b"\x00"
-        from hil.links.framing import FrameParser
+        from pipebot.hil.links.framing import FrameParser
 
         twin = FrameParser()
         assert twin.feed(bytes(junk)) == []
@@ -481,7 +481,7 @@ def test_ticks_decode_to_instructions_at_3_2_ticks_each():
 
 
 def _torque_wire(tmp_path) -> Wire:
-    from designer.codegen import generate
+    from pipebot.designer.codegen import generate
 
     generate(make_design(config.load(preset="paper")).doc, tmp_path / "gen")
     return Wire(tmp_path / "gen" / "pipebot.dbc")
@@ -524,7 +524,7 @@ def test_cycles_pair_with_the_torque_that_follows_in_a_tap_and_a_frame_log(tmp_p
 
 
 def test_a_fault_frame_in_the_tap_raises_a_link_error():
-    from hil.links.link import LinkError
+    from pipebot.hil.links.link import LinkError
 
     class FakePort:
         def read(self, n=1):
@@ -670,7 +670,7 @@ def test_a_serial_link_on_a_plain_socket_url_takes_the_whole_burst(tmp_path):
     behind on the socket (a byte-per-read would leave the second frame there)."""
     import serial
 
-    from hil.links import serial_link
+    from pipebot.hil.links import serial_link
 
     wire = _torque_wire(tmp_path)
     uart = _Uart()

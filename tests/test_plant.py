@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
-import designer.model
-from designer.model import RobotParams
-from hil.runners import float_model
-from hil.results import metrics
-from hil.robot import scenario
-from hil.robot.plant import Plant, params_from_design
-from hil.results.recorder import NUMERIC_COLUMNS
+import pipebot.designer.model
+from pipebot.designer.model import RobotParams
+from pipebot.hil.runners import float_model
+from pipebot.hil.results import metrics
+from pipebot.hil.robot import scenario
+from pipebot.hil.robot.plant import Plant, params_from_design
+from pipebot.hil.results.recorder import NUMERIC_COLUMNS
 
 TILTED = [0.0, 0.3, 0.3, 1.0, -0.2, -2.0]
 UNEQUAL = [0.02, -0.01, 0.03]
@@ -43,13 +43,13 @@ def test_plant_calls_the_designers_model_function(params, monkeypatch):
     equations (the source the C plant is traced from; tests/test_plant_c.py
     holds the two to the same bits)."""
     calls = []
-    real = designer.model._derivatives
+    real = pipebot.designer.model._derivatives
 
     def counting(*args):
         calls.append(args)
         return real(*args)
 
-    monkeypatch.setattr(designer.model, "_derivatives", counting)
+    monkeypatch.setattr(pipebot.designer.model, "_derivatives", counting)
     Plant(params, TILTED, substeps=7, compiled=False).step(UNEQUAL, 0.001)
     assert len(calls) == 4 * 7
     assert all(c[0] is params.model_constants for c in calls)
@@ -187,7 +187,7 @@ def test_paper_3_torque_of_wheel_3_converges_later_than_claimed(paper_runs):
 
 def test_hil_substeps_follow_a_fine_solution(paper_design):
     """HIL_SUBSTEPS follow the 40-sub-step closed loop (paper-3) to 1/10^4 of each state LSB, 1/5000 of the torque LSB."""
-    from hil.robot.plant import HIL_SUBSTEPS
+    from pipebot.hil.robot.plant import HIL_SUBSTEPS
     sc = scenario.load("paper-3")
     coarse = float_model.run(sc, paper_design, HIL_SUBSTEPS)
     fine = float_model.run(sc, paper_design, 40)

@@ -19,15 +19,15 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from designer import model
-from designer.design_file import canonical_json
-from designer.firmware_build import Artifacts, build_firmware
-from designer.model import RobotParams, rotation
-from designer.model_trace import TRACE_MATH, Trace, TraceError, c_function, c_literal
-from hil.robot import plant_c
-from hil.robot import scenario as scenarios
-from hil.robot.plant import HIL_SUBSTEPS, Plant
-from hil.runners import session
+from pipebot.designer import model
+from pipebot.designer.design_file import canonical_json
+from pipebot.designer.firmware_build import Artifacts, build_firmware
+from pipebot.designer.model import RobotParams, rotation
+from pipebot.designer.model_trace import TRACE_MATH, Trace, TraceError, c_function, c_literal
+from pipebot.hil.robot import plant_c
+from pipebot.hil.robot import scenario as scenarios
+from pipebot.hil.robot.plant import HIL_SUBSTEPS, Plant
+from pipebot.hil.runners import session
 
 RUN_TIMEOUT_S = 120.0
 DOUBLE_P = ctypes.POINTER(ctypes.c_double)
@@ -202,7 +202,7 @@ def trace_one(fn, n_inputs: int) -> Trace:
 ])
 def test_the_tracer_refuses_what_c_would_not_follow(fn, what):
     """A model edit with no straight-line C form fails the trace loudly, naming the operation."""
-    with pytest.raises(TraceError, match="designer.model_trace") as err:
+    with pytest.raises(TraceError, match="pipebot.designer.model_trace") as err:
         trace_one(fn, 1)
     assert what in str(err.value)
 

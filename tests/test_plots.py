@@ -7,10 +7,10 @@ from dataclasses import replace
 
 import pytest
 
-from designer.firmware_build import build_firmware
-from hil.results.plots import INSET_LABEL, FigureWorker, fig4, figure4
-from hil.robot import scenario as scenarios
-from hil.runners.session import TransportOptions, run
+from pipebot.designer.firmware_build import build_firmware
+from pipebot.hil.results.plots import INSET_LABEL, FigureWorker, fig4, figure4
+from pipebot.hil.robot import scenario as scenarios
+from pipebot.hil.runners.session import TransportOptions, run
 from pipebot import cli
 
 
@@ -25,7 +25,7 @@ def built(tmp_path_factory, paper_design):
 @pytest.fixture(scope="module")
 def arrays(built, paper_design, tmp_path_factory):
     """A short sil run's trajectory (0.3 s of paper-3), as fig4 receives it."""
-    from hil.runners.reproduce import _arrays
+    from pipebot.hil.runners.reproduce import _arrays
 
     sc = replace(scenarios.load("paper-3"), duration_s=0.3)
     folder = tmp_path_factory.mktemp("run")

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 import ctools
-from hil.results.run_folder import safe_slug
+from pipebot.hil.results.run_folder import safe_slug
 from pipebot.pytest_plugin.firmware import pil_missing
 
 pytest_plugins = ["pytester"]

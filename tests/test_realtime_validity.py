@@ -15,9 +15,9 @@ import xml.etree.ElementTree as ET
 
 import pytest
 
-from designer.design_file import canonical_json
-from designer.firmware_build import build_firmware
-from hil.runners.realtime import LATE_FRACTION_MAX, validity
+from pipebot.designer.design_file import canonical_json
+from pipebot.designer.firmware_build import build_firmware
+from pipebot.hil.runners.realtime import LATE_FRACTION_MAX, validity
 
 TS = 1e-3
 

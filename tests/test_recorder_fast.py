@@ -16,7 +16,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hil.results.recorder import COLUMNS, FLUSH_EVERY_ROWS, NUMERIC_COLUMNS, FrameBlock, Recorder, _RunASCWriter
+from pipebot.hil.results.recorder import COLUMNS, FLUSH_EVERY_ROWS, NUMERIC_COLUMNS, FrameBlock, Recorder, _RunASCWriter
 
 START = 1_700_000_000.123
 

@@ -9,8 +9,8 @@ import pytest
 
 import markdown_tables
 from chromium import assert_renders, table as page_table
-from hil.results.report import SuiteRun, junit_suite, md_row
-from hil.results.claims_table import TABLE_WIDTH, table_lines
+from pipebot.hil.results.report import SuiteRun, junit_suite, md_row
+from pipebot.hil.results.claims_table import TABLE_WIDTH, table_lines
 from pipebot import cli
 
 
@@ -176,7 +176,7 @@ def test_one_junit_file_has_a_suite_per_run_with_times_and_properties(table):
 
 
 def test_a_harness_error_is_an_error_case_and_its_checks_are_skipped(table):
-    from hil.results.metrics import CheckResult
+    from pipebot.hil.results.metrics import CheckResult
 
     check = CheckResult("phi stabilized", "claim", "phi_settle_s", "<=", 0.7, 1.0, True)
     suite = junit_suite(SuiteRun("paper-1.can", [check], "the firmware died", 0.25), always_run_case=True)
@@ -233,9 +233,9 @@ def test_unknown_transport_is_one_line(capsys, tmp_path):
 @pytest.mark.parametrize("jobs", [1, 2])
 def test_a_run_that_stops_raises_its_error_here_with_one_or_two_jobs(paper_design, tmp_path, jobs):
     """A worker's exception reaches the caller as itself (the CLI prints it as one line), not as a pool error."""
-    from designer.firmware_build import build_firmware
-    from hil.runners.lockstep import HashMismatch
-    from hil.runners.reproduce import RunPool
+    from pipebot.designer.firmware_build import build_firmware
+    from pipebot.hil.runners.lockstep import HashMismatch
+    from pipebot.hil.runners.reproduce import RunPool
 
     art = build_firmware(paper_design.doc, tmp_path / "build", "gcc")
     other = dict(paper_design.doc, design_hash="0" * 64)  # the firmware was built from another design

@@ -21,12 +21,12 @@ from pathlib import Path
 
 import pytest
 
-from designer.design_file import canonical_json
-from designer.firmware_build import build_firmware
-from hil.links import link_budget
-from hil.links.wire_codec import Wire
-from hil.results.recorder import FLUSH_EVERY_ROWS, Recorder
-from hil.runners.session import TransportOptions, budget_lines
+from pipebot.designer.design_file import canonical_json
+from pipebot.designer.firmware_build import build_firmware
+from pipebot.hil.links import link_budget
+from pipebot.hil.links.wire_codec import Wire
+from pipebot.hil.results.recorder import FLUSH_EVERY_ROWS, Recorder
+from pipebot.hil.runners.session import TransportOptions, budget_lines
 
 LONG_STEPS = 10_000
 RUN_TIMEOUT_S = 60.0
@@ -222,7 +222,7 @@ def test_a_full_duplex_uart_is_budgeted_each_way_and_an_overloaded_direction_is_
     assert b.load == max(to_fw, from_fw) / 400_000 < 1.0  # each way fits
     assert "to firmware" in b.line() and "from firmware" in b.line()
     # a pseudo-terminal is refused too: the run stands for a UART of --baud
-    from designer.errors import UserError
+    from pipebot.common.errors import UserError
     with pytest.raises(UserError, match="do not fit the link: serial 150000 baud: to firmware"):
         budget_lines(TransportOptions("serial", baud=150_000), wire, 1000.0)
     line = budget_lines(TransportOptions("serial", baud=400_000), wire, 1000.0)[0]

@@ -30,11 +30,11 @@ import cantools
 import pytest
 
 import hostfw
-from designer import bittrue
-from designer.firmware_build import build_firmware
-from designer.wire import angle_fault_limit
-from hil.links import framing
-from hil.links.firmware_proc import FirmwareProcess
+from pipebot.designer import bittrue
+from pipebot.designer.firmware_build import build_firmware
+from pipebot.designer.wire import angle_fault_limit
+from pipebot.hil.links import framing
+from pipebot.hil.links.firmware_proc import FirmwareProcess
 
 serial = pytest.importorskip("serial", reason="pyserial is needed to talk to the pty")
 
@@ -210,8 +210,8 @@ def port_under_test(request, art, paper_design, tmp_path_factory):
         finally:
             p.close()
         return
-    from designer.errors import UserError
-    from hil.links import pil
+    from pipebot.common.errors import UserError
+    from pipebot.hil.links import pil
 
     for tool in ("arm-none-eabi-gcc", pil.QEMU):
         if hostfw.shutil.which(tool) is None:
@@ -346,8 +346,8 @@ def test_a_stopped_stream_gives_zero_torque_within_a_bound_in_realtime(art, pape
 @pytest.mark.parametrize("transport, phi_deg", [("sil", 60.0), ("serial", 60.0), ("sil", 50.0)])
 def test_a_tilt_beyond_the_design_range_faults_from_the_first_reading(paper_design, art, tmp_path, transport,
                                                                       phi_deg):
-    from hil.robot import scenario as scenarios
-    from hil.runners.session import TransportOptions, run
+    from pipebot.hil.robot import scenario as scenarios
+    from pipebot.hil.runners.session import TransportOptions, run
 
     toml = tmp_path / "tilt.toml"
     toml.write_text(f'name = "tilt"\nduration_s = 0.05\n[setpoint]\nprofile = [[0.0, 0.1]]\n'
@@ -370,7 +370,7 @@ def test_a_tilt_beyond_the_design_range_faults_from_the_first_reading(paper_desi
 
 def test_the_fault_limit_is_the_design_range_and_the_wire_carries_the_whole_word(paper_design):
     doc = paper_design.doc
-    from designer.wire import by_name
+    from pipebot.designer.wire import by_name
 
     phi = by_name(doc)["IMU"].signals[0]
     limit = angle_fault_limit(doc)
@@ -384,7 +384,7 @@ def test_the_fault_limit_is_the_design_range_and_the_wire_carries_the_whole_word
 
 def test_the_harness_link_delivers_a_repeated_frame_from_the_firmware_once():
     """hil/links/serial_link.py reads the firmware's sequence numbers as the firmware reads the harness's."""
-    from hil.links.serial_link import SerialLink
+    from pipebot.hil.links.serial_link import SerialLink
 
     port = serial.serial_for_url("loop://", timeout=0.01)
     link = SerialLink(port, {0x20: 0x120})

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from designer.linearize import numerical_ab
-from designer.pid import discretize, velocity_loop_matrix
-from designer.controller import FloatControllerState, step
-from designer.sampled import RESOLUTION_HZ, lowest_stable_rate, lqr_loop, spectral_radius
+from pipebot.designer.linearize import numerical_ab
+from pipebot.designer.pid import discretize, velocity_loop_matrix
+from pipebot.designer.controller import FloatControllerState, step
+from pipebot.designer.sampled import RESOLUTION_HZ, lowest_stable_rate, lqr_loop, spectral_radius
 
 
 @settings(max_examples=25, deadline=None)

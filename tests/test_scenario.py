@@ -7,11 +7,11 @@ import math
 
 import pytest
 
-from designer.errors import UserError
-from designer.model import RobotParams
-from hil.robot import scenario
-from hil.results.metrics import CHECK_METRICS
-from hil.robot.scenario import ScenarioError
+from pipebot.common.errors import UserError
+from pipebot.designer.model import RobotParams
+from pipebot.hil.robot import scenario
+from pipebot.hil.results.metrics import CHECK_METRICS
+from pipebot.hil.robot.scenario import ScenarioError
 
 TABLE_4 = {"paper-1": (0.1, -10.0, 10.0), "paper-2": (0.3, 20.0, 20.0), "paper-3": (0.5, -23.0, -25.0)}
 
@@ -78,7 +78,7 @@ def test_paper_3_carries_the_torque_claims_of_fig_4d():
 
 
 def test_builtin_files_are_package_resources():
-    folder = importlib.resources.files("hil.robot").joinpath("scenarios")
+    folder = importlib.resources.files("pipebot.hil.robot").joinpath("scenarios")
     assert sorted(p.name for p in folder.iterdir() if p.name.endswith(".toml")) == \
         [f"{n}.toml" for n in scenario.builtin_names()]
 

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from designer.qformat import QFormat
-from designer.wire import by_name
-from hil.robot.sensors import (IMU_FORMATS, IMU_SIGNALS, EncoderSettings, Encoders, Imu, ImuSettings,
+from pipebot.designer.qformat import QFormat
+from pipebot.designer.wire import by_name
+from pipebot.hil.robot.sensors import (IMU_FORMATS, IMU_SIGNALS, EncoderSettings, Encoders, Imu, ImuSettings,
                          SensorSettings, Sensors, setpoint_raw)
 
 T = 0.001

@@ -12,8 +12,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil.robot import sensors as sensors_mod
-from hil.robot.sensors import (NOISE_BLOCK_PERIODS, EncoderSettings, ImuSettings, SensorSettings, Sensors,
+from pipebot.hil.robot import sensors as sensors_mod
+from pipebot.hil.robot.sensors import (NOISE_BLOCK_PERIODS, EncoderSettings, ImuSettings, SensorSettings, Sensors,
                                _Delay)
 
 

@@ -13,8 +13,8 @@ import time
 import pytest
 import serial
 
-from hil.links.link import LinkError
-from hil.links.serial_link import _posix_fd, read_available
+from pipebot.hil.links.link import LinkError
+from pipebot.hil.links.serial_link import _posix_fd, read_available
 
 
 @pytest.fixture

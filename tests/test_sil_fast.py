@@ -14,14 +14,14 @@ from pathlib import Path
 
 import pytest
 
-from designer.firmware_build import build_firmware
-from hil.links.wire_codec import Wire
-from hil.results.recorder import Recorder
-from hil.robot import scenario as scenarios
-from hil.robot.sensors import EncoderSettings, ImuSettings, SensorSettings
-from hil.runners.lockstep import HashMismatch, RunOutcome
-from hil.runners.session import TransportOptions, run
-from hil.runners.sil_fast import run_sil_batch
+from pipebot.designer.firmware_build import build_firmware
+from pipebot.hil.links.wire_codec import Wire
+from pipebot.hil.results.recorder import Recorder
+from pipebot.hil.robot import scenario as scenarios
+from pipebot.hil.robot.sensors import EncoderSettings, ImuSettings, SensorSettings
+from pipebot.hil.runners.lockstep import HashMismatch, RunOutcome
+from pipebot.hil.runners.session import TransportOptions, run
+from pipebot.hil.runners.sil_fast import run_sil_batch
 
 
 @pytest.fixture(scope="module")

@@ -27,9 +27,9 @@ import pytest
 
 import ctools
 from socketcan_env import HIL_SOCKETCAN_ARGS, VCAN, Prebuilt, prebuilt_or_build
-from hil.links.wire_codec import Wire
-from hil.robot import scenario as scenarios
-from hil.runners.session import TransportOptions, run
+from pipebot.hil.links.wire_codec import Wire
+from pipebot.hil.robot import scenario as scenarios
+from pipebot.hil.runners.session import TransportOptions, run
 
 pytestmark = pytest.mark.socketcan
 

@@ -19,8 +19,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import variants
-from designer import bittrue, fixedpoint
-from designer.step_plan import INT32_MAX, StepPlan, evaluate, plan
+from pipebot.designer import bittrue, fixedpoint
+from pipebot.designer.step_plan import INT32_MAX, StepPlan, evaluate, plan
 
 STATES = ("phi", "phidot", "psi", "psidot")
 NAMES = list(variants.VARIANTS)

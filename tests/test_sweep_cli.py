@@ -10,10 +10,10 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from hil.results.metrics import METRICS
-from hil.robot import scenario
-from hil.runners import float_model
-from hil.sweep import spec as specs
+from pipebot.hil.results.metrics import METRICS
+from pipebot.hil.robot import scenario
+from pipebot.hil.runners import float_model
+from pipebot.hil.sweep import spec as specs
 from pipebot import cli
 
 SPEC = """
@@ -75,7 +75,7 @@ def test_float_sweep_writes_the_table_summary_and_plots(spec_file, tmp_path, pap
     design = paper_design
     sc = scenario.load("paper-3", {"duration_s": 0.12, "initial.phi_deg": -30.0, "sensors.seed": 3,
                                    "sensors.imu.noise_std[0]": 0.0})
-    from hil.results.metrics import Trajectory, compute
+    from pipebot.hil.results.metrics import Trajectory, compute
 
     a = float_model.run(sc, design)
     m = compute(Trajectory.from_arrays(*(a[k] for k in ("t_s", "v_mps", "phi_rad", "phidot_radps", "psi_rad",
@@ -101,7 +101,7 @@ def test_sil_sweep_and_its_failing_run_rerun_alone_gives_the_same_metrics(sil_ro
 
 
 def test_batch_sweep_equals_the_sil_sweep_row_for_row(spec_file, sil_rows, tmp_path):
-    pytest.importorskip("hil.batch.engine")
+    pytest.importorskip("pipebot.hil.batch.engine")
     _, sil = sil_rows
     batch = _sweep(spec_file, tmp_path, "batch")
     differ = {k for a, b in zip(sil, batch) for k in a if k not in ("headroom_bits", "headroom_signal", "rerun")
@@ -129,7 +129,7 @@ def test_json_summary_list_and_quiet_when_piped(spec_file, tmp_path, capsys):
 def test_progress_draws_on_a_terminal_only():
     import io
 
-    from hil.sweep.progress import Progress
+    from pipebot.hil.sweep.progress import Progress
 
     piped = io.StringIO()
     p = Progress(10, piped)

@@ -9,8 +9,8 @@ import time
 import pyarrow.parquet as pq
 import pytest
 
-from hil.sweep import spec as specs
-from hil.sweep.runner import run_sweep
+from pipebot.hil.sweep import spec as specs
+from pipebot.hil.sweep.runner import run_sweep
 
 distributed = pytest.importorskip("distributed")
 
@@ -91,7 +91,7 @@ def test_a_worker_killed_mid_sweep_loses_no_run(cluster, spec, local):
 
 def _has_batch() -> bool:
     try:
-        import hil.batch.engine  # noqa: F401
+        import pipebot.hil.batch.engine  # noqa: F401
     except ImportError:
         return False
     return True

@@ -7,8 +7,8 @@ import math
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from hil.robot import scenario
-from hil.robot.plant import params_from_design
+from pipebot.hil.robot import scenario
+from pipebot.hil.robot.plant import params_from_design
 
 
 def test_plant_overrides_the_true_robot_only(paper_design):
@@ -74,7 +74,7 @@ def test_set_values_are_toml_and_bad_ones_are_told():
 
 
 def test_pipebot_hil_set_refuses_an_unreachable_pipe_in_one_line(tmp_path, paper_design, capsys):
-    from designer.design_file import canonical_json
+    from pipebot.designer.design_file import canonical_json
     from pipebot import cli
 
     design = tmp_path / "design.json"

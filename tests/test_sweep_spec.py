@@ -5,8 +5,8 @@ import math
 
 import pytest
 
-from hil.sweep import plan, spec
-from hil.sweep.spec import SpecError
+from pipebot.hil.sweep import plan, spec
+from pipebot.hil.sweep.spec import SpecError
 
 BASE = 'name = "t"\nscenario = "paper-3"\n'
 

@@ -32,8 +32,8 @@ import ctools
 import box_session as box_session_mod
 from box_session import SOCKETCAN_TEST_FILES
 from socketcan_env import BOX_PLUGIN_TRANSPORT
-from designer.errors import UserError
-from hil.vcan import box, native
+from pipebot.common.errors import UserError
+from pipebot.hil.vcan import box, native
 
 SHORT_TIMEOUT_S = 120.0
 BOOTED = re.compile(r"pipebot vcan: box booted to the command in ([0-9.]+) s; exit (\d+) after ([0-9.]+) s")

@@ -5,8 +5,8 @@ import random
 
 import pytest
 
-from designer.codegen import generate
-from hil.links.wire_codec import Wire
+from pipebot.designer.codegen import generate
+from pipebot.hil.links.wire_codec import Wire
 
 
 @pytest.fixture(scope="module")

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from designer.codegen import generate
-from hil.links.wire_codec import EncodeError, Wire
+from pipebot.designer.codegen import generate
+from pipebot.hil.links.wire_codec import EncodeError, Wire
 
 
 @pytest.fixture(scope="module")

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from functools import lru_cache
 
-from designer import config
-from designer.design import Design, make_design
+from pipebot.designer import config
+from pipebot.designer.design import Design, make_design
 
 VARIANTS: dict[str, dict[str, dict[str, object]]] = {
     # the preset: nearest rounding, derivative on the measurement, 64-bit LQR and output sums

@@ -26,7 +26,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from hil.links.firmware_proc import terminate
+from pipebot.hil.links.firmware_proc import terminate
 
 QEMU = "qemu-system-arm"
 MACHINES = {"cortex-m3": "mps2-an385", "cortex-m4": "mps2-an386"}

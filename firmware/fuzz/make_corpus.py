@@ -25,14 +25,14 @@ import cantools
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent.parent))  # run from a checkout: designer and hil importable
 
-from hil.links.framing import encode_frame  # noqa: E402
+from pipebot.hil.links.framing import encode_frame  # noqa: E402
 
 
 def paper_dbc(tmp: Path) -> Path:
     """The paper preset's DBC, generated into `tmp`."""
-    from designer import config
-    from designer.codegen import generate
-    from designer.design import make_design
+    from pipebot.designer import config
+    from pipebot.designer.codegen import generate
+    from pipebot.designer.design import make_design
 
     gen = tmp / "generated"
     generate(make_design(config.load(preset="paper")).doc, gen)

@@ -18,9 +18,9 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from designer.design_file import short_hash
-from designer.errors import UserError
-from designer.firmware_build import Artifacts, build_batch_library
+from pipebot.designer.design_file import short_hash
+from pipebot.common.errors import UserError
+from pipebot.designer.firmware_build import Artifacts, build_batch_library
 
 LIBRARY = "libpipebot_batch.so"
 BUILD_LOCK_TIMEOUT_S = 330.0
@@ -181,7 +181,7 @@ def batch_library(doc: dict[str, Any], where: Any, cc: str = "gcc") -> BatchLibr
         else:
             built = (str(where.resolve()), doc["design_hash"], cc)
             if built not in _built:  # once per process, folder, design and compiler: make is ~30 ms
-                from hil.robot.plant_c import CFLAGS_PLANT, write_plant_source
+                from pipebot.hil.robot.plant_c import CFLAGS_PLANT, write_plant_source
 
                 plant_dir = where / PLANT_FOLDER
                 with _build_lock(where):  # a sweep's workers may build one folder at once: one make at a time

@@ -25,19 +25,19 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from designer.errors import UserError
-from designer.firmware_build import Artifacts
-from designer.wire import STATES, by_name
-from hil.batch import clib
-from hil.batch.clib import FRAME_DTYPE, FRAMES_PER_STEP, RESULT_DTYPE, BatchLibrary, batch_library
-from hil.batch.inputs import (BatchInputError, DesignConstants, RobotInputs, design_constants, draw_noise,
+from pipebot.common.errors import UserError
+from pipebot.designer.firmware_build import Artifacts
+from pipebot.designer.wire import STATES, by_name
+from pipebot.hil.batch import clib
+from pipebot.hil.batch.clib import FRAME_DTYPE, FRAMES_PER_STEP, RESULT_DTYPE, BatchLibrary, batch_library
+from pipebot.hil.batch.inputs import (BatchInputError, DesignConstants, RobotInputs, design_constants, draw_noise,
                               robot_inputs, v_ref_column)
-from hil.links.wire_codec import Wire
-from hil.results.metrics import CheckResult, Trajectory, compute, evaluate
-from hil.results.recorder import NUMERIC_COLUMNS
-from hil.robot.plant import HIL_SUBSTEPS, params_from_design
-from hil.robot.scenario import Scenario
-from hil.robot.sensors import PlantDiverged, _diverged
+from pipebot.hil.links.wire_codec import Wire
+from pipebot.hil.results.metrics import CheckResult, Trajectory, compute, evaluate
+from pipebot.hil.results.recorder import NUMERIC_COLUMNS
+from pipebot.hil.robot.plant import HIL_SUBSTEPS, params_from_design
+from pipebot.hil.robot.scenario import Scenario
+from pipebot.hil.robot.sensors import PlantDiverged, _diverged
 
 RAW_NAMES = ("PHI", "PHIDOT", "PSI", "PSIDOT", "OMEGA1", "OMEGA2", "OMEGA3", "V_REF", "TAU1", "TAU2", "TAU3",
              "INTEG1", "INTEG2", "INTEG3", "DERIV1", "DERIV2", "DERIV3")

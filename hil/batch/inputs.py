@@ -24,13 +24,13 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from designer.errors import UserError
-from designer.model import RobotParams
-from hil.batch.clib import CFG_DTYPE, CHANNELS, Chan
-from hil.links.wire_codec import Wire
-from hil.robot.plant_c import plant_params
-from hil.robot.scenario import Scenario, ScenarioError
-from hil.robot.sensors import (IMU_FORMATS, IMU_SIGNALS, MAX_COUNTS_PER_REV, MAX_LATENCY_PERIODS, WHEEL_SIGNALS,
+from pipebot.common.errors import UserError
+from pipebot.designer.model import RobotParams
+from pipebot.hil.batch.clib import CFG_DTYPE, CHANNELS, Chan
+from pipebot.hil.links.wire_codec import Wire
+from pipebot.hil.robot.plant_c import plant_params
+from pipebot.hil.robot.scenario import Scenario, ScenarioError
+from pipebot.hil.robot.sensors import (IMU_FORMATS, IMU_SIGNALS, MAX_COUNTS_PER_REV, MAX_LATENCY_PERIODS, WHEEL_SIGNALS,
                                Channel)
 
 SETPOINT_EPS_S = 1e-9

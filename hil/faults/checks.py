@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from designer.wire import REASONS, STATES
+from pipebot.designer.wire import REASONS, STATES
 
 FAULT_METRICS: dict[str, str] = {
     "fault_start_s": "start of the first fault",

@@ -20,10 +20,10 @@ import ctypes
 from pathlib import Path
 from typing import Any
 
-from designer.errors import UserError
-from hil.links.firmware_proc import FirmwareProcess
-from hil.links.link import Link
-from hil.links.sil_library import SilApp, load_library
+from pipebot.common.errors import UserError
+from pipebot.hil.links.firmware_proc import FirmwareProcess
+from pipebot.hil.links.link import Link
+from pipebot.hil.links.sil_library import SilApp, load_library
 
 KILL_WAIT_S = 2.0
 
@@ -93,13 +93,13 @@ class FarEnd:
         t = self.transport
         ids = {m.can_id & 0xFF: m.can_id for m in self.wire.by_name.values()}
         if t == "sil":
-            from hil.links.sil_link import SilLink
+            from pipebot.hil.links.sil_link import SilLink
 
             return SilLink(SilApp(self.library()))
         if t == "serial":
             import serial
 
-            from hil.links.serial_link import SerialLink
+            from pipebot.hil.links.serial_link import SerialLink
 
             fw = self._stack.enter_context(FirmwareProcess(self.art.host_program, ["--mode", self.opts.mode],
                                                            announce="PTY"))
@@ -119,8 +119,8 @@ class FarEnd:
             assert link is not None
             return link
         if t == "pil":
-            from hil.links.pil import QemuFirmware
-            from hil.links.serial_link import SerialLink
+            from pipebot.hil.links.pil import QemuFirmware
+            from pipebot.hil.links.serial_link import SerialLink
 
             qemu = self._stack.enter_context(QemuFirmware(self.art.elf, self.opts.core, mode=self.opts.mode,
                                                           wire=self.wire))

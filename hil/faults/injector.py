@@ -23,14 +23,14 @@ from typing import Any, Callable
 
 import numpy as np
 
-from designer.wire import REASONS, STATES
-from hil.faults import checks
-from hil.faults.link_faults import ByteStreamModel, Frame, Pipeline
-from hil.faults.sensor_faults import SensorFaults
-from hil.faults.shadow import Shadow
-from hil.links.link import Link, Msg
-from hil.results.recorder import Recorder
-from hil.runners.lockstep import ANSWER_TIMEOUT_S, HilError, RunOutcome, clock_message, collect
+from pipebot.designer.wire import REASONS, STATES
+from pipebot.hil.faults import checks
+from pipebot.hil.faults.link_faults import ByteStreamModel, Frame, Pipeline
+from pipebot.hil.faults.sensor_faults import SensorFaults
+from pipebot.hil.faults.shadow import Shadow
+from pipebot.hil.links.link import Link, Msg
+from pipebot.hil.results.recorder import Recorder
+from pipebot.hil.runners.lockstep import ANSWER_TIMEOUT_S, HilError, RunOutcome, clock_message, collect
 
 
 class Injector:

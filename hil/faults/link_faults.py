@@ -36,8 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from hil.faults.spec import Fault
-from hil.links.framing import FrameParser, encode_frame
+from pipebot.hil.faults.spec import Fault
+from pipebot.hil.links.framing import FrameParser, encode_frame
 
 
 @dataclass

@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from hil.faults.spec import SENSORS, Fault
-from hil.links.wire_codec import Wire
+from pipebot.hil.faults.spec import SENSORS, Fault
+from pipebot.hil.links.wire_codec import Wire
 
 DEFAULT_BEYOND_FACTOR = 1.5
 """beyond_range without angle_deg: the design's ``ranges.angle_rad`` times this."""

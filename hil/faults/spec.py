@@ -30,8 +30,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from designer.errors import UserError
-from designer.keydoc import KeyDoc
+from pipebot.common.errors import UserError
+from pipebot.common.keydoc import KeyDoc
 
 LINK_KINDS = ("drop", "delay", "duplicate", "reorder", "cut", "serial_ber", "can_corrupt", "payload_error")
 SENSOR_KINDS = ("silent", "stuck", "bias", "noise", "beyond_range")

@@ -5,7 +5,7 @@ import time
 
 import can
 
-from hil.links.link import LinkError, Msg
+from pipebot.hil.links.link import LinkError, Msg
 
 
 def one_line(exc: BaseException) -> str:

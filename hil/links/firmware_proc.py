@@ -7,7 +7,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from designer.errors import UserError
+from pipebot.common.errors import UserError
 
 START_TIMEOUT_S = 2.0
 STOP_TIMEOUT_S = 2.0

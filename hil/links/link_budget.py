@@ -26,8 +26,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from designer.errors import UserError
-from hil.links.wire_codec import Wire
+from pipebot.common.errors import UserError
+from pipebot.hil.links.wire_codec import Wire
 
 STATUS_EVERY = 10
 COUNTERS_EVERY = 100

@@ -96,11 +96,11 @@ from fractions import Fraction
 from pathlib import Path
 from typing import IO, Any, Iterable
 
-from designer.errors import UserError
-from hil.links.firmware_proc import terminate
-from hil.links.framing import Frame, FrameParser, encode_frame
-from hil.links.link import LinkError
-from hil.links.serial_link import read_available, read_frame_log, write_all
+from pipebot.common.errors import UserError
+from pipebot.hil.links.firmware_proc import terminate
+from pipebot.hil.links.framing import Frame, FrameParser, encode_frame
+from pipebot.hil.links.link import LinkError
+from pipebot.hil.links.serial_link import read_available, read_frame_log, write_all
 
 QEMU = "qemu-system-arm"
 MACHINES = {"cortex-m3": "mps2-an385", "cortex-m4": "mps2-an386"}

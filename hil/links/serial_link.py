@@ -9,8 +9,8 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from hil.links.framing import FrameParser, encode_frame
-from hil.links.link import LinkError, Msg
+from pipebot.hil.links.framing import FrameParser, encode_frame
+from pipebot.hil.links.link import LinkError, Msg
 
 RECV_SIZE = 1 << 16
 """Most bytes taken from a socket in one ``recv``: far more than a step's answer."""

@@ -11,7 +11,7 @@ import ctypes
 from pathlib import Path
 from typing import Sequence
 
-from designer.fixedpoint import FixedPointDesign
+from pipebot.designer.fixedpoint import FixedPointDesign
 
 MAX_OUT = 4  # PB_APP_MAX_OUT
 

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import collections
 
-from hil.links.link import Msg
-from hil.links.sil_library import SilApp
+from pipebot.hil.links.link import Msg
+from pipebot.hil.links.sil_library import SilApp
 
 
 class SilLink:

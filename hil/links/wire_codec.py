@@ -19,7 +19,7 @@ from typing import Callable, Sequence
 
 import cantools
 
-from designer.errors import UserError
+from pipebot.common.errors import UserError
 
 class EncodeError(UserError, ValueError):
     """A value the harness was to send cannot be put on the wire (NaN, inf, not a number)."""

@@ -20,9 +20,9 @@ from typing import Any
 
 import jinja2
 
-from designer.errors import UserError
-from designer.fileio import write_atomic
-from designer.paths import DEFAULT_DESIGN
+from pipebot.common.errors import UserError
+from pipebot.common.fileio import write_atomic
+from pipebot.common.paths import DEFAULT_DESIGN
 
 REPORT = "report.html"
 SCREENSHOT = "report.png"
@@ -98,7 +98,7 @@ def kind_of(folder: Path) -> str:
 
 def render(ctx: dict[str, Any]) -> str:
     """The page: templates/report.html.j2 with autoescaping on."""
-    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(importlib.resources.files("pipebot_templates"))),
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(importlib.resources.files("pipebot.templates"))),
                              autoescape=True, undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
     return env.get_template("report.html.j2").render(**ctx)
 

@@ -60,7 +60,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
-from hil.faults.checks import FAULT_METRICS
+from pipebot.hil.faults.checks import FAULT_METRICS
 
 _WHEEL = ("initial_Nm", "peak_Nm", "final_mean_Nm", "converge_s", "ripple_pp_Nm", "ripple_dev_Nm")
 

@@ -18,7 +18,7 @@ if TYPE_CHECKING:
     import numpy as np
     from matplotlib.figure import Figure
 
-    from hil.results.metrics import Check
+    from pipebot.hil.results.metrics import Check
 
 PLOT_CHOICES = ("all", "summary", "none")
 """``--plots``: every run's figure and the summary, the summary only, or no figure."""
@@ -206,7 +206,7 @@ def _warm_up() -> None:
     FigureCanvasAgg(fig)
     fig.add_subplot().set_title("0.1 s")
     fig.savefig(io.BytesIO(), format="png", dpi=10)
-    import hil.results.html_report  # noqa: F401 - and Jinja2 for the report that follows the figure
+    import pipebot.hil.results.html_report  # noqa: F401 - and Jinja2 for the report that follows the figure
 
 
 def start_method() -> str:
@@ -219,7 +219,7 @@ def start_method() -> str:
 
 
 def _write_report(folder: Path, design: dict[str, Any] | None = None) -> Path:
-    from hil.results.html_report import write_report
+    from pipebot.hil.results.html_report import write_report
 
     return write_report(folder, design)
 

@@ -38,8 +38,8 @@ from typing import Sequence
 import can
 import numpy as np
 
-from hil.results.frame_lines import FrameBlock, FrameLines
-from hil.runners import interrupt
+from pipebot.hil.results.frame_lines import FrameBlock, FrameLines
+from pipebot.hil.runners import interrupt
 
 COLUMNS = ("t_s", "v_mps", "phi_rad", "phidot_radps", "psi_rad", "psidot_radps",
            "tau1_Nm", "tau2_Nm", "tau3_Nm", "v_ref_mps", "firmware_state", "firmware_reason")

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
-from hil.results.metrics import CheckResult
+from pipebot.hil.results.metrics import CheckResult
 
 
 def write_metrics(folder: Path, doc: dict[str, Any]) -> Path:

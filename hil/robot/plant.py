@@ -25,10 +25,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from designer import config as _config
-from designer import model as _model
-from designer.model import RobotParams
-from hil.robot import plant_c
+from pipebot.designer import config as _config
+from pipebot.designer import model as _model
+from pipebot.designer.model import RobotParams
+from pipebot.hil.robot import plant_c
 
 
 # Sub-steps the HIL runners use. RK4 with 2 sub-steps per 1 ms period (h = 0.5

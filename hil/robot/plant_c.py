@@ -35,9 +35,9 @@ from pathlib import Path
 
 import numpy as np
 
-from designer.model import STATE_NAMES, ModelConstants, RobotParams, _derivatives, rk4_substep
-from designer.model_trace import TRACE_MATH, Trace, c_function
-from designer.paths import DEFAULT_BUILD_DIR
+from pipebot.designer.model import STATE_NAMES, ModelConstants, RobotParams, _derivatives, rk4_substep
+from pipebot.designer.model_trace import TRACE_MATH, Trace, c_function
+from pipebot.common.paths import DEFAULT_BUILD_DIR
 
 PLANT_PARAMS: tuple[str, ...] = ModelConstants._fields
 

@@ -87,18 +87,18 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from designer.config import MAX_FLOW_MPS
-from designer.errors import UserError, shown
-from designer.keydoc import KeyDoc
-from designer.toml_checks import TableChecks, suggest as _suggest
-from designer.tomlfile import parse_validated, read_text
-from designer.model import RobotParams
-from hil.results.metrics import CHECK_METRICS, COMPARISONS, Check, MetricOptions
-from hil.faults.spec import FaultPlan, FaultSpecError, parse as parse_faults
-from hil.robot.sensors import (MAX_COUNTS_PER_REV, MAX_LATENCY_PERIODS, MAX_SENSOR_ERROR, EncoderSettings,
+from pipebot.designer.config import MAX_FLOW_MPS
+from pipebot.common.errors import UserError, shown
+from pipebot.common.keydoc import KeyDoc
+from pipebot.common.toml_checks import TableChecks, suggest as _suggest
+from pipebot.common.tomlfile import parse_validated, read_text
+from pipebot.designer.model import RobotParams
+from pipebot.hil.results.metrics import CHECK_METRICS, COMPARISONS, Check, MetricOptions
+from pipebot.hil.faults.spec import FaultPlan, FaultSpecError, parse as parse_faults
+from pipebot.hil.robot.sensors import (MAX_COUNTS_PER_REV, MAX_LATENCY_PERIODS, MAX_SENSOR_ERROR, EncoderSettings,
                                ImuSettings, SensorSettings)
 
-PACKAGE = "hil.robot"
+PACKAGE = "pipebot.hil.robot"
 FOLDER = "scenarios"  # hil/robot/scenarios/*.toml, package data
 
 # Bounds on everything that sizes memory or time, or that the plant cannot take (tests/hostile/scenarios holds a

@@ -47,9 +47,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from designer.errors import UserError
-from designer.qformat import QFormat
-from designer.wire import Signal, by_name
+from pipebot.common.errors import UserError
+from pipebot.designer.qformat import QFormat
+from pipebot.designer.wire import Signal, by_name
 
 IMU_SIGNALS = ("PHI", "PHIDOT", "PSI", "PSIDOT")
 """IMU message signals, in the order of the raw tuple: ``x_s`` of Section 4."""

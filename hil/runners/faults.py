@@ -21,14 +21,14 @@ from typing import Any, Callable
 
 import numpy as np
 
-from designer.fileio import write_atomic
-from designer.wire import REASONS
-from hil.faults.doc import EXPLAINED
-from hil.robot import scenario as scenarios
-from hil.results.report import md_row
-from hil.runners.reproduce import (RunPool, _arrays, clear_stale_runs, default_jobs, prepare, run_folder_name,
+from pipebot.common.fileio import write_atomic
+from pipebot.designer.wire import REASONS
+from pipebot.hil.faults.doc import EXPLAINED
+from pipebot.hil.robot import scenario as scenarios
+from pipebot.hil.results.report import md_row
+from pipebot.hil.runners.reproduce import (RunPool, _arrays, clear_stale_runs, default_jobs, prepare, run_folder_name,
                                    write_combined_junit)
-from hil.runners.session import RunResult
+from pipebot.hil.runners.session import RunResult
 
 OWN_FAULTS = {"serial_ber": ("serial", "pil"), "can_corrupt": ("can",)}
 """Fault kinds that are a transport's own; on the other transports they run as its model."""
@@ -141,7 +141,7 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", progress: Callabl
     (out / "faults.json").write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
     write_atomic(out / "faults.md", markdown(table))
     write_combined_junit(out / "junit.xml", "pipebot faults", design.hash, [(k, results[k]) for k in order])
-    from hil.results.html_report import write_report  # Jinja2: imported by the commands that write a report
+    from pipebot.hil.results.html_report import write_report  # Jinja2: imported by the commands that write a report
 
     write_report(out, design.doc)
     return table

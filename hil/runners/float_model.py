@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from designer import controller
-from designer.design import Design
-from hil.robot.plant import HIL_SUBSTEPS, Plant
-from hil.results.recorder import NUMERIC_COLUMNS
-from hil.robot.scenario import Scenario
+from pipebot.designer import controller
+from pipebot.designer.design import Design
+from pipebot.hil.robot.plant import HIL_SUBSTEPS, Plant
+from pipebot.hil.results.recorder import NUMERIC_COLUMNS
+from pipebot.hil.robot.scenario import Scenario
 
 
 def run(sc: Scenario, design: Design, substeps: int = HIL_SUBSTEPS) -> dict[str, np.ndarray]:

@@ -28,15 +28,15 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from designer.design_file import short_hash
-from designer.errors import UserError
-from designer.wire import REASONS, STATES
-from hil.links.link import Link, LinkError, Msg
-from hil.robot.plant import HIL_SUBSTEPS, Plant, params_from_design
-from hil.results.recorder import Recorder
-from hil.robot.scenario import Scenario
-from hil.robot.sensors import IMU_SIGNALS, WHEEL_SIGNALS, Channel, Sensors
-from hil.links.wire_codec import Wire
+from pipebot.designer.design_file import short_hash
+from pipebot.common.errors import UserError
+from pipebot.designer.wire import REASONS, STATES
+from pipebot.hil.links.link import Link, LinkError, Msg
+from pipebot.hil.robot.plant import HIL_SUBSTEPS, Plant, params_from_design
+from pipebot.hil.results.recorder import Recorder
+from pipebot.hil.robot.scenario import Scenario
+from pipebot.hil.robot.sensors import IMU_SIGNALS, WHEEL_SIGNALS, Channel, Sensors
+from pipebot.hil.links.wire_codec import Wire
 
 HANDSHAKE_TIMEOUT_S = 2.0
 HANDSHAKE_RETRY_S = 0.25
@@ -214,7 +214,7 @@ def run_lockstep(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
         out.status = handshake(link, wire, doc, v_raw, allow_hash_mismatch, recorder)
         out.firmware_hash32 = out.status["DESIGN_HASH"]
         if scenario.faults:
-            from hil.faults.injector import Injector  # only fault scenarios need the fault layer
+            from pipebot.hil.faults.injector import Injector  # only fault scenarios need the fault layer
 
             def rehandshake(new_link: Link) -> dict[str, int]:
                 status = handshake(new_link, wire, doc, v_raw, allow_hash_mismatch, recorder)

@@ -32,12 +32,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-from hil.links.link import Link
-from designer.wire import REASONS
-from hil.runners.lockstep import STATES, HilError, RunOutcome, _send, guarded, handshake, rig
-from hil.results.recorder import Recorder
-from hil.robot.scenario import Scenario
-from hil.links.wire_codec import Wire
+from pipebot.hil.links.link import Link
+from pipebot.designer.wire import REASONS
+from pipebot.hil.runners.lockstep import STATES, HilError, RunOutcome, _send, guarded, handshake, rig
+from pipebot.hil.results.recorder import Recorder
+from pipebot.hil.robot.scenario import Scenario
+from pipebot.hil.links.wire_codec import Wire
 
 # Busy-wait the last stretch before a deadline: sleep() overshoots by ~0.1 ms.
 _SPIN_S = 0.0003

@@ -27,21 +27,21 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from designer import config
-from designer.codegen import generate
-from designer.design import Design, make_design
-from designer.design_file import canonical_json
-from designer.errors import UserError
-from designer.fileio import write_atomic
-from designer.firmware_build import Artifacts, build_firmware
-from hil.runners import float_model, interrupt, socketcan_runs
-from hil.robot import scenario as scenarios
-from hil.results.metrics import Trajectory, compute, evaluate
-from hil.results.recorder import read_numeric_columns
-from hil.results.plots import PLOT_CHOICES, fig4, start_method
-from hil.results.report import SuiteRun, md_row, write_junit_suites
-from hil.results.run_folder import safe_slug
-from hil.runners.session import RunResult, TransportOptions, run
+from pipebot.designer import config
+from pipebot.designer.codegen import generate
+from pipebot.designer.design import Design, make_design
+from pipebot.designer.design_file import canonical_json
+from pipebot.common.errors import UserError
+from pipebot.common.fileio import write_atomic
+from pipebot.designer.firmware_build import Artifacts, build_firmware
+from pipebot.hil.runners import float_model, interrupt, socketcan_runs
+from pipebot.hil.robot import scenario as scenarios
+from pipebot.hil.results.metrics import Trajectory, compute, evaluate
+from pipebot.hil.results.recorder import read_numeric_columns
+from pipebot.hil.results.plots import PLOT_CHOICES, fig4, start_method
+from pipebot.hil.results.report import SuiteRun, md_row, write_junit_suites
+from pipebot.hil.results.run_folder import safe_slug
+from pipebot.hil.runners.session import RunResult, TransportOptions, run
 
 PAPER_SCENARIOS = ("paper-1", "paper-2", "paper-3")
 PIL_CORE = "cortex-m3"
@@ -74,7 +74,7 @@ class Row:
 
 
 def published_gain() -> np.ndarray:
-    text = importlib.resources.files("hil.runners").joinpath("paper_gain.toml").read_text()
+    text = importlib.resources.files("pipebot.hil.runners").joinpath("paper_gain.toml").read_text()
     return np.array(tomllib.loads(text)["K"])
 
 
@@ -257,7 +257,7 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", plots: str = DEFA
     write_atomic(out / "reproduction.md", markdown(table, design, plots != "none"))
     write_combined_junit(out / "junit.xml", "pipebot reproduce", design.hash,
                          [(k, runs[k[0]][k[1]]) for k in order if k[1] in runs.get(k[0], {})])
-    from hil.results.html_report import write_report  # Jinja2: imported by the commands that write a report
+    from pipebot.hil.results.html_report import write_report  # Jinja2: imported by the commands that write a report
 
     write_report(out, design.doc)
     return table
@@ -284,7 +284,7 @@ def clear_stale_runs(runs_dir: Path, scenarios_owned: Sequence[str], keep: Seque
     """
     import shutil
 
-    from hil.runners.session import TRANSPORTS
+    from pipebot.hil.runners.session import TRANSPORTS
 
     transports = (*TRANSPORTS, socketcan_runs.TRANSPORT)
     if not runs_dir.is_dir():

@@ -15,26 +15,26 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
-from designer.errors import UserError
-from designer.firmware_build import Artifacts
-from hil.links import link_budget
-from hil.faults.firmware_faults import FarEnd
-from hil.links.firmware_proc import FirmwareProcess
-from hil.links.link import Link, LinkError
-from hil.links.serial_link import SerialLink
-from hil.links.sil_link import SilLink
-from hil.runners.lockstep import ANSWER_TIMEOUT_S, HashMismatch, HilError, RunOutcome, run_lockstep
-from hil.runners import interrupt
-from hil.runners.interrupt import Interrupted
-from hil.results.metrics import Trajectory, compute, evaluate
-from hil.results.plots import FigureWorker, fig4
-from hil.runners.realtime import run_realtime
-from hil.runners.sil_fast import run_sil_batch
-from hil.results.recorder import Recorder
-from hil.results.report import write_junit, write_metrics
-from hil.robot.scenario import Scenario
-from hil.links.sil_library import SilApp, load_library
-from hil.links.wire_codec import Wire
+from pipebot.common.errors import UserError
+from pipebot.designer.firmware_build import Artifacts
+from pipebot.hil.links import link_budget
+from pipebot.hil.faults.firmware_faults import FarEnd
+from pipebot.hil.links.firmware_proc import FirmwareProcess
+from pipebot.hil.links.link import Link, LinkError
+from pipebot.hil.links.serial_link import SerialLink
+from pipebot.hil.links.sil_link import SilLink
+from pipebot.hil.runners.lockstep import ANSWER_TIMEOUT_S, HashMismatch, HilError, RunOutcome, run_lockstep
+from pipebot.hil.runners import interrupt
+from pipebot.hil.runners.interrupt import Interrupted
+from pipebot.hil.results.metrics import Trajectory, compute, evaluate
+from pipebot.hil.results.plots import FigureWorker, fig4
+from pipebot.hil.runners.realtime import run_realtime
+from pipebot.hil.runners.sil_fast import run_sil_batch
+from pipebot.hil.results.recorder import Recorder
+from pipebot.hil.results.report import write_junit, write_metrics
+from pipebot.hil.robot.scenario import Scenario
+from pipebot.hil.links.sil_library import SilApp, load_library
+from pipebot.hil.links.wire_codec import Wire
 
 TRANSPORTS = ("sil", "serial", "can", "pil")
 CAN_READY_TIMEOUT_S = 2.0
@@ -88,7 +88,7 @@ def open_link(opts: TransportOptions, art: Artifacts, wire: Wire, folder: Path,
     """
     with contextlib.ExitStack() as stack:
         if opts.transport == "pil":
-            from hil.links.pil import QemuFirmware
+            from pipebot.hil.links.pil import QemuFirmware
 
             if art.elf is None:
                 raise UserError(f"--transport pil: no {opts.core} image; build it with `pipebot build --target {opts.core}`")
@@ -124,8 +124,8 @@ def open_link(opts: TransportOptions, art: Artifacts, wire: Wire, folder: Path,
         if opts.transport == "can":
             import can
 
-            from hil.links.can_hub import CanHub
-            from hil.links.can_link import CanLink
+            from pipebot.hil.links.can_hub import CanHub
+            from pipebot.hil.links.can_link import CanLink
 
             if opts.can_interface is None:
                 hub = CanHub("127.0.0.1", 0)

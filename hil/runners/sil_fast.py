@@ -24,16 +24,16 @@ from typing import Any
 
 import numpy as np
 
-from designer.design_file import short_hash
-from designer.errors import UserError
-from designer.firmware_build import Artifacts
-from designer.wire import REASONS, STATES
-from hil.links.sil_library import load_library
-from hil.links.wire_codec import Wire
-from hil.results.frame_lines import FrameBlock
-from hil.results.recorder import NUMERIC_COLUMNS, Recorder
-from hil.robot.scenario import Scenario
-from hil.runners.lockstep import RunOutcome
+from pipebot.designer.design_file import short_hash
+from pipebot.common.errors import UserError
+from pipebot.designer.firmware_build import Artifacts
+from pipebot.designer.wire import REASONS, STATES
+from pipebot.hil.links.sil_library import load_library
+from pipebot.hil.links.wire_codec import Wire
+from pipebot.hil.results.frame_lines import FrameBlock
+from pipebot.hil.results.recorder import NUMERIC_COLUMNS, Recorder
+from pipebot.hil.robot.scenario import Scenario
+from pipebot.hil.runners.lockstep import RunOutcome
 
 _engines: dict[tuple[str, str], Any] = {}
 
@@ -44,7 +44,7 @@ def _engine(doc: dict[str, Any], art: Artifacts) -> Any:
     Parallel processes (``pipebot reproduce``'s workers) building in one folder take turns:
     hil/batch/clib.py holds the build folder's lock around make.
     """
-    from hil.batch.engine import BatchEngine  # the batch layer loads only for a sil run
+    from pipebot.hil.batch.engine import BatchEngine  # the batch layer loads only for a sil run
 
     key = (doc["design_hash"], str(art.generated.resolve()))
     if key not in _engines:

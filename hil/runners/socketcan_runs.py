@@ -18,10 +18,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from designer.errors import UserError
-from hil.results.metrics import CheckResult
-from hil.runners.lockstep import RunOutcome
-from hil.runners.session import RunResult, TransportOptions
+from pipebot.common.errors import UserError
+from pipebot.hil.results.metrics import CheckResult
+from pipebot.hil.runners.lockstep import RunOutcome
+from pipebot.hil.runners.session import RunResult, TransportOptions
 
 TRANSPORT = "socketcan"
 BOX_TIMEOUT_S = 1800.0
@@ -29,7 +29,7 @@ BOX_TIMEOUT_S = 1800.0
 
 def way(channel: str = "vcan0") -> tuple[str | None, str]:
     """How SocketCAN runs can be had here: ("native" | "box" | None, one line saying why)."""
-    from hil.vcan import box, native
+    from pipebot.hil.vcan import box, native
 
     here = native.probe((channel,))
     if here.ready:
@@ -78,9 +78,9 @@ def run_all(design_json: Path, build_dir: Path, runs: list[tuple[str, Path]], pl
         raise UserError(why)
     if how == "native":
         return _run_here(design_json, build_dir, runs, plot, channel, cc)
-    from hil.vcan import box
+    from pipebot.hil.vcan import box
 
-    argv = [sys.executable, "-m", "hil.runners.socketcan_runs", str(design_json), str(build_dir), channel, cc,
+    argv = [sys.executable, "-m", "pipebot.hil.runners.socketcan_runs", str(design_json), str(build_dir), channel, cc,
             "plot" if plot else "none", *[f"{name}={folder}" for name, folder in runs]]
     for _, folder in runs:
         (folder / "metrics.json").unlink(missing_ok=True)
@@ -99,10 +99,10 @@ def run_all(design_json: Path, build_dir: Path, runs: list[tuple[str, Path]], pl
 
 def _run_here(design_json: Path, build_dir: Path, runs: list[tuple[str, Path]], plot: bool,
               channel: str, cc: str) -> dict[str, RunResult]:
-    from designer.design_file import load_design
-    from designer.firmware_build import build_firmware
-    from hil.robot import scenario as scenarios
-    from hil.runners.session import run
+    from pipebot.designer.design_file import load_design
+    from pipebot.designer.firmware_build import build_firmware
+    from pipebot.hil.robot import scenario as scenarios
+    from pipebot.hil.runners.session import run
 
     doc: dict[str, Any] = load_design(design_json)
     art = build_firmware(doc, build_dir, cc, ("host", "sil"))   # up to date: make does nothing

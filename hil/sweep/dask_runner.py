@@ -12,8 +12,8 @@ from __future__ import annotations
 
 from typing import Any, Iterator
 
-from designer.errors import UserError
-from hil.sweep.engines import Chunk, run_chunk
+from pipebot.common.errors import UserError
+from pipebot.hil.sweep.engines import Chunk, run_chunk
 
 CONNECT_TIMEOUT_S = 10.0
 CHUNK_TIMEOUT_S = 3600.0

@@ -23,9 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from designer.errors import UserError
-from hil.robot import scenario as _scenario
-from hil.sweep.rows import headroom_bits, run_row, saturation_level
+from pipebot.common.errors import UserError
+from pipebot.hil.robot import scenario as _scenario
+from pipebot.hil.sweep.rows import headroom_bits, run_row, saturation_level
 
 FIRMWARE_ENGINES = ("sil", "serial", "can", "pil")
 
@@ -87,8 +87,8 @@ def design_object(doc: dict[str, Any]):
     """The :class:`designer.design.Design` behind a design.json (made again from its config, checked by hash)."""
     h = doc["design_hash"]
     if h not in _DESIGNS:
-        from designer import config
-        from designer.design import make_design
+        from pipebot.designer import config
+        from pipebot.designer.design import make_design
 
         inputs = doc["inputs"]
         design = make_design(config.validate(inputs["config"], str(inputs.get("source", ""))),
@@ -101,7 +101,7 @@ def design_object(doc: dict[str, Any]):
 
 
 def _float(doc: dict[str, Any], design: Any, sc: _scenario.Scenario) -> dict[str, Any]:
-    from hil.runners import float_model
+    from pipebot.hil.runners import float_model
 
     design = design if design is not None else design_object(doc)
     arrays = float_model.run(sc, design)
@@ -118,7 +118,7 @@ def local_build_dir(doc: dict[str, Any]) -> Path:
 def artifacts(doc: dict[str, Any], build_dir: str, engine: str):
     """The firmware of ``doc`` built under ``build_dir`` (by the sweep, before the runs), or built here now
     into this machine's temporary folder when that folder is not on this machine (a remote Dask worker)."""
-    from designer.firmware_build import Artifacts, build_firmware
+    from pipebot.designer.firmware_build import Artifacts, build_firmware
 
     build = Path(build_dir) if build_dir else None
     if build is not None and (build / "fw-gcc" / "libpipebot_sil.so").exists():
@@ -136,7 +136,7 @@ def artifacts(doc: dict[str, Any], build_dir: str, engine: str):
 
 
 def _session(engine: str, doc: dict[str, Any], build_dir: str, sc: _scenario.Scenario) -> dict[str, Any]:
-    from hil.runners.session import TransportOptions, run
+    from pipebot.hil.runners.session import TransportOptions, run
 
     art = artifacts(doc, build_dir, engine)
     ts = 1.0 / float(doc["sampled"]["rate_hz"])
@@ -149,7 +149,7 @@ def _session(engine: str, doc: dict[str, Any], build_dir: str, sc: _scenario.Sce
 
 
 def _read_trajectories(path: Path) -> dict[str, np.ndarray] | None:
-    from hil.results.recorder import read_numeric_columns
+    from pipebot.hil.results.recorder import read_numeric_columns
 
     try:
         return read_numeric_columns(path)
@@ -165,7 +165,7 @@ def batch_library_path(build_dir: str) -> Path:
 
 
 def _batch(chunk: Chunk, scenarios: list[_scenario.Scenario]) -> list[dict[str, Any]]:
-    from hil.batch.engine import raw_limits, run_batch
+    from pipebot.hil.batch.engine import raw_limits, run_batch
 
     rows: list[dict[str, Any] | None] = [None] * len(chunk.runs)
     for h8, (doc, build_dir, _) in chunk.designs.items():

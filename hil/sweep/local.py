@@ -6,7 +6,7 @@ import multiprocessing
 import os
 from typing import Any, Iterator
 
-from hil.sweep.engines import Chunk, run_chunk
+from pipebot.hil.sweep.engines import Chunk, run_chunk
 
 CHUNK_TIMEOUT_S = 3600.0
 """The longest wait for the next chunk to finish: an hour (a chunk is seconds to a minute here)."""

@@ -18,13 +18,13 @@ from typing import Any
 
 import numpy as np
 
-from designer import config as _config
-from designer.design_file import canonical_json
-from designer.errors import ConfigError, UserError
-from designer.tomlfile import read_text
-from designer.fileio import write_atomic
-from hil.robot import scenario as _scenario
-from hil.sweep.spec import CONFIG_PREFIX, SCENARIO_PREFIX, MonteCarlo, Spec, SpecError
+from pipebot.designer import config as _config
+from pipebot.designer.design_file import canonical_json
+from pipebot.common.errors import ConfigError, UserError
+from pipebot.common.tomlfile import read_text
+from pipebot.common.fileio import write_atomic
+from pipebot.hil.robot import scenario as _scenario
+from pipebot.hil.sweep.spec import CONFIG_PREFIX, SCENARIO_PREFIX, MonteCarlo, Spec, SpecError
 
 SEED_KEY = "sensors.seed"
 
@@ -176,7 +176,7 @@ def make_plan(spec: Spec, out_dir: Path | None = None) -> Plan:
 
 def _design(spec: Spec, cfg_raw: dict[str, Any], cfg_source: str, cfg_values: tuple[tuple[str, Any], ...],
             where: str, out_dir: Path | None) -> DesignEntry:
-    from designer.design import make_design
+    from pipebot.designer.design import make_design
 
     raw = {s: dict(v) if isinstance(v, dict) else v for s, v in cfg_raw.items()}
     for key, value in cfg_values:
@@ -204,7 +204,7 @@ def _check_run(run: Run, raw: dict[str, Any], source: str, entry: DesignEntry, w
 
 
 def _params(doc: dict[str, Any]):
-    from hil.robot.plant import params_from_design
+    from pipebot.hil.robot.plant import params_from_design
 
     return params_from_design(doc)
 

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from hil.sweep.plan import Plan
+from pipebot.hil.sweep.plan import Plan
 
 COLOURS = {"stabilized": "#2e7d32", "saturated": "#f9a825", "failed": "#c62828"}
 PHI, PSI = "scenario.initial.phi_deg", "scenario.initial.psi_deg"

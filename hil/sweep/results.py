@@ -16,9 +16,9 @@ import math
 from pathlib import Path
 from typing import Any
 
-from designer.fileio import write_atomic
-from hil.results.metrics import METRICS
-from hil.sweep.plan import Plan, rerun_command
+from pipebot.common.fileio import write_atomic
+from pipebot.hil.results.metrics import METRICS
+from pipebot.hil.sweep.plan import Plan, rerun_command
 
 LEAD = ("outcome", "passed", "stayed_in_run", "states", "peak_torque_Nm", "saturation_s", "sat_steps",
         "headroom_bits", "headroom_signal", "steps", "error")

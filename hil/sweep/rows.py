@@ -10,8 +10,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from hil.results.metrics import METRICS, CheckResult, Trajectory, compute, evaluate
-from hil.robot.scenario import Scenario
+from pipebot.hil.results.metrics import METRICS, CheckResult, Trajectory, compute, evaluate
+from pipebot.hil.robot.scenario import Scenario
 
 OUTCOMES = ("stabilized", "saturated", "failed")
 """A run's outcome for the region of attraction: the angles settled (``phi_settle_s`` and ``psi_settle_s``

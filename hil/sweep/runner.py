@@ -7,12 +7,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-from designer.errors import UserError
-from hil.sweep import results
-from hil.sweep.engines import Chunk, ChunkRun
-from hil.sweep.plan import Plan, make_plan
-from hil.sweep.progress import Progress
-from hil.sweep.spec import ENGINES, Spec
+from pipebot.common.errors import UserError
+from pipebot.hil.sweep import results
+from pipebot.hil.sweep.engines import Chunk, ChunkRun
+from pipebot.hil.sweep.plan import Plan, make_plan
+from pipebot.hil.sweep.progress import Progress
+from pipebot.hil.sweep.spec import ENGINES, Spec
 
 MAX_CHUNK = {"batch": 1000, "float": 50}
 """Runs per chunk at most: the batch engine steps a chunk's robots together (1,000 is its sweet spot); a
@@ -55,7 +55,7 @@ def build_designs(plan: Plan, engine: str, cc: str = "gcc", workers: int = 1) ->
         return
     from concurrent.futures import ThreadPoolExecutor
 
-    from designer.firmware_build import build_firmware
+    from pipebot.designer.firmware_build import build_firmware
 
     def build(entry) -> None:
         if engine == "batch":
@@ -76,7 +76,7 @@ def build_designs(plan: Plan, engine: str, cc: str = "gcc", workers: int = 1) ->
 
 
 def _build_batch(doc: dict[str, Any], build: Path, cc: str) -> None:
-    from hil.batch.clib import batch_library  # builds it there (the plant model and libpipebot_batch.so)
+    from pipebot.hil.batch.clib import batch_library  # builds it there (the plant model and libpipebot_batch.so)
 
     batch_library(doc, build, cc)
 
@@ -102,7 +102,7 @@ def run_sweep(spec: Spec, out_dir: Path, engine: str | None = None, workers: int
     plots : bool
         Draw the PNGs.
     """
-    from hil.sweep.local import default_workers, run_local
+    from pipebot.hil.sweep.local import default_workers, run_local
 
     engine = engine or spec.engine
     if engine not in ENGINES:
@@ -113,7 +113,7 @@ def run_sweep(spec: Spec, out_dir: Path, engine: str | None = None, workers: int
     start = time.monotonic()
     client = None
     if dask is not None:  # an unreachable scheduler is told before anything is made
-        from hil.sweep.dask_runner import connect
+        from pipebot.hil.sweep.dask_runner import connect
 
         client = connect(dask)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -126,7 +126,7 @@ def run_sweep(spec: Spec, out_dir: Path, engine: str | None = None, workers: int
         raise
     chunks = chunks_of(plan, engine, workers if dask is None else 16)
     if client is not None:
-        from hil.sweep.dask_runner import run_dask
+        from pipebot.hil.sweep.dask_runner import run_dask
 
         stream, where = run_dask(chunks, client), f"dask {dask if isinstance(dask, str) else type(dask).__name__}"
     else:
@@ -145,7 +145,7 @@ def run_sweep(spec: Spec, out_dir: Path, engine: str | None = None, workers: int
     s = results.summary(plan, table, engine, wall, where)
     files = {"parquet": parquet, "csv": csv_path}
     if plots:
-        from hil.sweep.plots import draw
+        from pipebot.hil.sweep.plots import draw
 
         files.update(draw(plan, table, out_dir))
     s["plots"] = {k: str(v) for k, v in files.items() if k not in ("parquet", "csv")}

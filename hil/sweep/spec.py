@@ -45,11 +45,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from designer import config as _config
-from designer.errors import UserError, shown
-from designer.toml_checks import TableChecks, suggest as _suggest
-from designer.tomlfile import parse_validated, read_text
-from hil.robot import scenario as _scenario
+from pipebot.designer import config as _config
+from pipebot.common.errors import UserError, shown
+from pipebot.common.toml_checks import TableChecks, suggest as _suggest
+from pipebot.common.tomlfile import parse_validated, read_text
+from pipebot.hil.robot import scenario as _scenario
 
 ENGINES = ("batch", "float", "sil", "serial", "can", "pil")
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"), "truncnormal": ("mean", "std", "low", "high")}

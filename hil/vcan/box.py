@@ -37,7 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
-from designer.errors import UserError
+from pipebot.common.errors import UserError
 
 UML_MODULES = Path("/usr/lib/uml/modules")
 # The packages the box needs, as one line a user can paste (docs/ci.md).

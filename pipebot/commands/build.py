@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from designer.paths import DEFAULT_BUILD_DIR, DEFAULT_DESIGN
+from pipebot.common.paths import DEFAULT_BUILD_DIR, DEFAULT_DESIGN
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -18,8 +18,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from designer.design_file import load_design
-    from designer.firmware_build import build_firmware  # jinja2, the templates: only when building
+    from pipebot.designer.design_file import load_design
+    from pipebot.designer.firmware_build import build_firmware  # jinja2, the templates: only when building
 
     doc = load_design(args.design)
     art = build_firmware(doc, args.output, args.cc, target=args.target)

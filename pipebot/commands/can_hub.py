@@ -29,6 +29,6 @@ def _port(text: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.links import can_hub
+    from pipebot.hil.links import can_hub
 
     return can_hub.run(args)

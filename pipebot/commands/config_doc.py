@@ -35,9 +35,9 @@ def _table(rows: Iterable) -> list[str]:
 
 def render() -> str:
     """docs/config.md as text."""
-    from designer.config import key_docs
-    from hil.faults.spec import KEY_DOCS as FAULT_KEYS, MAX_FAULTS
-    from hil.robot.scenario import KEY_DOCS as SCENARIO_KEYS
+    from pipebot.designer.config import key_docs
+    from pipebot.hil.faults.spec import KEY_DOCS as FAULT_KEYS, MAX_FAULTS
+    from pipebot.hil.robot.scenario import KEY_DOCS as SCENARIO_KEYS
 
     lines = [
         "# Configuration and scenario keys",

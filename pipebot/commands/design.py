@@ -6,11 +6,11 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from designer.errors import UserError
-from designer.paths import DEFAULT_BUILD_DIR
+from pipebot.common.errors import UserError
+from pipebot.common.paths import DEFAULT_BUILD_DIR
 
 if TYPE_CHECKING:
-    from designer.config import Config
+    from pipebot.designer.config import Config
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -28,7 +28,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def load_config(args: argparse.Namespace) -> Config:
     """The config named by ``--config``/``--preset``, with ``--rate`` applied."""
-    from designer import config
+    from pipebot.designer import config
 
     cfg = config.load(args.config, args.preset)
     if args.rate is not None:
@@ -42,10 +42,10 @@ def load_config(args: argparse.Namespace) -> Config:
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args)  # a bad config is told before the numerics are imported
     # the designer's numerics (python-control, scipy) load here, not when the parser is built
-    from designer.design import make_design
-    from designer.design_file import canonical_json
-    from designer.fileio import write_atomic
-    from designer.report import summary
+    from pipebot.designer.design import make_design
+    from pipebot.designer.design_file import canonical_json
+    from pipebot.common.fileio import write_atomic
+    from pipebot.designer.report import summary
 
     design = make_design(cfg, discrete=args.discrete)
     text = canonical_json(design.doc)

@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from designer.errors import UserError
+from pipebot.common.errors import UserError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -30,8 +30,8 @@ def _jobs(text: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.runners.faults import fault_scenarios, run_all, table_lines
-    from hil.runners.session import TRANSPORTS
+    from pipebot.hil.runners.faults import fault_scenarios, run_all, table_lines
+    from pipebot.hil.runners.session import TRANSPORTS
 
     transports = [t.strip() for t in args.transports.split(",") if t.strip()]
     for t in transports:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from designer.paths import DEFAULT_DESIGN, DEFAULT_GENERATED
+from pipebot.common.paths import DEFAULT_DESIGN, DEFAULT_GENERATED
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -14,8 +14,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from designer.codegen import generate  # jinja2: only when rendering
-    from designer.design_file import load_design
+    from pipebot.designer.codegen import generate  # jinja2: only when rendering
+    from pipebot.designer.design_file import load_design
 
     doc = load_design(args.design)
     written = generate(doc, args.output)

@@ -6,11 +6,11 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from designer.errors import UserError
-from designer.paths import DEFAULT_BUILD_DIR, DEFAULT_DESIGN
+from pipebot.common.errors import UserError
+from pipebot.common.paths import DEFAULT_BUILD_DIR, DEFAULT_DESIGN
 
 if TYPE_CHECKING:
-    from hil.results.plots import FigureWorker
+    from pipebot.hil.results.plots import FigureWorker
 
 
 def add_transport_arguments(p: argparse.ArgumentParser) -> None:
@@ -70,7 +70,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def transport_options(args: argparse.Namespace, transport: str):
-    from hil.runners.session import TransportOptions
+    from pipebot.hil.runners.session import TransportOptions
 
     extra = {}
     for item in args.can_option:
@@ -88,8 +88,8 @@ def transport_options(args: argparse.Namespace, transport: str):
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.results.plots import FigureWorker
-    from hil.runners.interrupt import Interrupted, stop_on_signals
+    from pipebot.hil.results.plots import FigureWorker
+    from pipebot.hil.runners.interrupt import Interrupted, stop_on_signals
 
     try:
         with stop_on_signals():  # SIGINT, SIGTERM, SIGHUP: the run stops, its folder is written
@@ -112,11 +112,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, figures: FigureWorker | None, plot: bool) -> int:
-    from designer.design_file import load_design
+    from pipebot.designer.design_file import load_design
 
     doc = load_design(args.design)  # a missing design is told before the harness is imported
 
-    from hil.robot import scenario as scenarios
+    from pipebot.hil.robot import scenario as scenarios
 
     # a bad scenario (and too few or too many steps, a pipe the arm cannot reach) is told before the harness is
     # imported or anything written
@@ -124,14 +124,14 @@ def _run(args: argparse.Namespace, figures: FigureWorker | None, plot: bool) -> 
     sc = scenarios.load(args.scenario, overrides)
     sc.periods(1.0 / float(doc["sampled"]["rate_hz"]))
     if sc.plant:
-        from hil.robot.plant import params_from_design
+        from pipebot.hil.robot.plant import params_from_design
 
         sc.params(params_from_design(doc))
 
-    from designer.firmware_build import build_firmware
-    from hil.results.run_folder import default_run_folder
-    from hil.runners.interrupt import Interrupted
-    from hil.runners.session import run as run_session
+    from pipebot.designer.firmware_build import build_firmware
+    from pipebot.hil.results.run_folder import default_run_folder
+    from pipebot.hil.runners.interrupt import Interrupted
+    from pipebot.hil.runners.session import run as run_session
 
     art = build_firmware(doc, args.build_dir, args.cc)
     if args.transport == "pil":
@@ -167,7 +167,7 @@ def _report(folder: Path, doc: dict, figures: FigureWorker | None) -> None:
             figures.submit_report(folder, doc)
             figures.result()
         else:
-            from hil.results.html_report import write_report
+            from pipebot.hil.results.html_report import write_report
 
             write_report(folder, doc)
     except (RuntimeError, OSError, UserError) as exc:  # the results are written: say so, and go on

@@ -11,7 +11,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from designer.config import preset_names, preset_text
+    from pipebot.designer.config import preset_names, preset_text
 
     if args.name is None:
         for name in preset_names():

@@ -18,13 +18,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from hil.results.html_report import kind_of, write_report
+    from pipebot.hil.results.html_report import kind_of, write_report
 
     folder = Path(args.folder)
     kind_of(folder)  # a bad DIR is told before the design is read
     design = None
     if args.design:
-        from designer.design_file import load_design
+        from pipebot.designer.design_file import load_design
 
         design = load_design(args.design)
     print(f"report: {write_report(folder, design)}")

@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from designer.errors import UserError
+from pipebot.common.errors import UserError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -42,15 +42,15 @@ def _jobs(text: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.runners.reproduce import run_all
-    from hil.runners.session import TRANSPORTS
+    from pipebot.hil.runners.reproduce import run_all
+    from pipebot.hil.runners.session import TRANSPORTS
 
     known = (*TRANSPORTS, "socketcan")
     transports = [t.strip() for t in args.transports.split(",") if t.strip()]
     for t in transports:
         if t not in known:
             raise UserError(f"--transports: {t!r} is not one of {', '.join(known)}")
-    from hil.runners.interrupt import Interrupted, stop_on_signals
+    from pipebot.hil.runners.interrupt import Interrupted, stop_on_signals
 
     quiet = args.json
     try:
@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(table, indent=2, sort_keys=True))
         return 0
-    from hil.results.claims_table import table_lines
+    from pipebot.hil.results.claims_table import table_lines
 
     print()
     for line in table_lines(table, wide=args.wide):

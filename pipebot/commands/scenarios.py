@@ -12,7 +12,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.robot.scenario import builtin_names, builtin_text, load
+    from pipebot.hil.robot.scenario import builtin_names, builtin_text, load
 
     if args.name is not None:
         print(builtin_text(args.name), end="")

@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from designer.errors import UserError
+from pipebot.common.errors import UserError
 
 ENGINES = ("batch", "sil", "serial", "can", "pil", "float")
 
@@ -28,7 +28,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.sweep import spec as specs
+    from pipebot.hil.sweep import spec as specs
 
     if args.list:
         for name in specs.builtin_names():
@@ -39,8 +39,8 @@ def run(args: argparse.Namespace) -> int:
     spec = specs.load(args.spec)  # a bad spec is told before anything runs
     if args.workers is not None and not 1 <= args.workers <= 1024:
         raise UserError(f"--workers {args.workers}: give 1 to 1024")
-    from hil.results.run_folder import safe_slug
-    from hil.sweep.runner import run_sweep
+    from pipebot.hil.results.run_folder import safe_slug
+    from pipebot.hil.sweep.runner import run_sweep
 
     out = Path(args.output) if args.output else Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-sweep-{safe_slug(spec.name)}"
     result = run_sweep(spec, out, args.engine, args.workers, args.dask, plots=args.plots == "all")

@@ -11,7 +11,7 @@ import argparse
 import subprocess
 import sys
 
-from designer.errors import UserError
+from pipebot.common.errors import UserError
 
 MODES = ("auto", "native", "box")
 
@@ -38,7 +38,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.vcan import box, native
+    from pipebot.hil.vcan import box, native
 
     channels = tuple(args.channel or ["vcan0"])
     for ch in channels:
@@ -92,7 +92,7 @@ def _run_here(command: list[str], timeout_s: float) -> int:
 
 
 def _status(here, channels: tuple[str, ...]) -> int:
-    from hil.vcan import box
+    from pipebot.hil.vcan import box
 
     if here.af_can_error is None:
         state = "ready" if not here.missing else f"works; missing {', '.join(here.missing)}"

@@ -24,8 +24,8 @@ from pipebot.pytest_plugin import options as _options
 from pipebot.pytest_plugin import transports as _transports
 
 if TYPE_CHECKING:
-    from designer.design import Design
-    from hil.robot.scenario import Scenario
+    from pipebot.designer.design import Design
+    from pipebot.hil.robot.scenario import Scenario
     from pipebot.pytest_plugin.firmware import Firmware
     from pipebot.pytest_plugin.result import HilResult
 
@@ -61,7 +61,7 @@ def pytest_runtest_setup(item: pytest.Item) -> Iterator[None]:
 
 def _fail_on_user_error(make: Callable[[], Any]) -> Any:
     """``make()``; a user's mistake in it (a design error, a missing compiler) fails the test as its one line."""
-    from designer.errors import UserError
+    from pipebot.common.errors import UserError
 
     try:
         return make()
@@ -84,8 +84,8 @@ def pipebot_design(request: pytest.FixtureRequest) -> Design:
     A :class:`designer.design.Design`: ``.doc`` is design.json (``doc["pid"]["torque_limit_Nm"]``, ...),
     ``.hash`` its design hash, ``.lqr.K`` the gain, ``.pid`` the discretized PID coefficients.
     """
-    from designer import config
-    from designer.design import make_design
+    from pipebot.designer import config
+    from pipebot.designer.design import make_design
 
     opts = request.config.stash[_OPTIONS]
     # a design error (Riccati, a rate too low for the loop) is the config's: one line
@@ -116,7 +116,7 @@ def pipebot_transport(request: pytest.FixtureRequest) -> str:
     """
     transport = request.param  # every test that uses it is parametrized (pytest_generate_tests)
     if transport == "socketcan":
-        from hil.vcan import native
+        from pipebot.hil.vcan import native
 
         here = native.probe(("vcan0",))
         if not here.ready:
@@ -147,7 +147,7 @@ def pipebot_hil(request: pytest.FixtureRequest, pipebot_design: Design, pipebot_
     ``allow_error=True`` (return a run that stopped early instead of failing the test).
     """
     from pipebot.pytest_plugin.run import run_one
-    from hil.results.run_folder import safe_slug
+    from pipebot.hil.results.run_folder import safe_slug
 
     # runs/<test file>/<test case>/<n>-<scenario>-<transport>: one folder per call, never shared by two tests
     file = request.node.nodeid.split("::", 1)[0]

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from designer.firmware_build import CORTEX_M_TARGETS, Artifacts, build_firmware
+from pipebot.designer.firmware_build import CORTEX_M_TARGETS, Artifacts, build_firmware
 
 PIL_TOOLS = (("qemu-system-arm", "qemu-system-arm"), ("arm-none-eabi-gcc", "gcc-arm-none-eabi"))
 
@@ -81,7 +81,7 @@ class Firmware:
         """
         if core not in self._built:
             if core not in CORTEX_M_TARGETS:  # build_firmware says so as --target; here it is a core
-                from designer.errors import UserError
+                from pipebot.common.errors import UserError
 
                 raise UserError(f"core {core!r}: choose one of {', '.join(CORTEX_M_TARGETS)}")
             self._built[core] = build_firmware(self.doc, self.build_dir, target=core)

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 import pytest
 
 if TYPE_CHECKING:
-    from designer.config import Config
+    from pipebot.designer.config import Config
 
 TRANSPORTS = ("sil", "serial", "can", "pil", "socketcan")
 """What ``--pipebot-transport`` takes: hil/runners/session.py's TRANSPORTS (not imported: this module is loaded
@@ -101,8 +101,8 @@ def read_options(config: pytest.Config) -> PluginOptions:
     config_file = Path(file_opt) if file_opt is not None else None
     loaded = None
     if config_file is not None or preset is not None:
-        from designer import config as design_config  # numpy: only when a config is named
-        from designer.errors import UserError
+        from pipebot.designer import config as design_config  # numpy: only when a config is named
+        from pipebot.common.errors import UserError
 
         try:
             loaded = design_config.load(config_file, preset)

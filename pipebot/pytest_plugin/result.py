@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from hil.results.metrics import CheckResult
-from hil.robot.scenario import Scenario
-from hil.runners.session import RunResult
+from pipebot.hil.results.metrics import CheckResult
+from pipebot.hil.robot.scenario import Scenario
+from pipebot.hil.runners.session import RunResult
 
 UNITS = {"s": "s", "mps": "m/s", "rad": "rad", "radps": "rad/s", "Nm": "N*m"}
 """Unit of a trajectories.csv column by its suffix (``phi_rad`` is in rad); the DBC's spelling (N*m)."""

@@ -17,12 +17,12 @@ from typing import Any, Mapping, Sequence
 
 import pytest
 
-from designer.design import Design
-from designer.errors import UserError
-from hil.results.run_folder import safe_slug
-from hil.robot.scenario import Scenario
-from hil.runners import interrupt
-from hil.runners.session import TransportOptions, run
+from pipebot.designer.design import Design
+from pipebot.common.errors import UserError
+from pipebot.hil.results.run_folder import safe_slug
+from pipebot.hil.robot.scenario import Scenario
+from pipebot.hil.runners import interrupt
+from pipebot.hil.runners.session import TransportOptions, run
 from pipebot.pytest_plugin import scenario_args
 from pipebot.pytest_plugin.firmware import Firmware, pil_missing
 from pipebot.pytest_plugin.result import HilResult, from_run

@@ -13,9 +13,9 @@ import importlib.resources
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from designer.tomlfile import parse_validated, read_text
-from hil.robot import scenario as scenarios
-from hil.robot.scenario import Scenario, ScenarioError
+from pipebot.common.tomlfile import parse_validated, read_text
+from pipebot.hil.robot import scenario as scenarios
+from pipebot.hil.robot.scenario import Scenario, ScenarioError
 
 SCENARIO_KEYS = ("name", "description", "duration_s", "flow_velocity_mps", "setpoint", "initial", "sensors",
                  "metrics", "checks", "faults", "actuators")

@@ -74,10 +74,10 @@ Behaviour, and where it differs from a real socketcand
   (python-can: ``can.Bus(interface="socketcand", ..., tcp_tune=True)``; C:
   ``setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, ...)``).
 """
-from hil.links.can_hub.protocol import CLASSIC_LENGTHS, FD_LENGTHS, MAX_CHANNEL_NAME, MAX_COMMAND
-from hil.links.can_hub.serve import add_arguments, main, run
-from hil.links.can_hub.server import CanHub
-from hil.links.can_hub.stats import ClientInfo, HubStats
+from pipebot.hil.links.can_hub.protocol import CLASSIC_LENGTHS, FD_LENGTHS, MAX_CHANNEL_NAME, MAX_COMMAND
+from pipebot.hil.links.can_hub.serve import add_arguments, main, run
+from pipebot.hil.links.can_hub.server import CanHub
+from pipebot.hil.links.can_hub.stats import ClientInfo, HubStats
 
 __all__ = ["CLASSIC_LENGTHS", "FD_LENGTHS", "MAX_CHANNEL_NAME", "MAX_COMMAND", "CanHub",
            "ClientInfo", "HubStats", "add_arguments", "main", "run"]

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import time
 
-from hil.links.can_hub.client import Client
-from hil.links.can_hub.protocol import FdSend, Send, frame_element
+from pipebot.hil.links.can_hub.client import Client
+from pipebot.hil.links.can_hub.protocol import FdSend, Send, frame_element
 
 
 class Bus:

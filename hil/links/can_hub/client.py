@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import socket
 
-from hil.links.can_hub.protocol import (NEEDS_OPEN, Bcmmode, Command, ElementReader, Malformed,
+from pipebot.hil.links.can_hub.protocol import (NEEDS_OPEN, Bcmmode, Command, ElementReader, Malformed,
                                         Open, Rawmode, command_tokens, parse_command)
 
 NOBUS, BCM, RAW = "nobus", "bcm", "raw"

@@ -7,8 +7,8 @@ import sys
 import threading
 from collections.abc import Sequence
 
-from designer.errors import UserError
-from hil.links.can_hub.server import CanHub
+from pipebot.common.errors import UserError
+from pipebot.hil.links.can_hub.server import CanHub
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

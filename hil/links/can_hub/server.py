@@ -21,14 +21,14 @@ import threading
 import time
 from collections.abc import Callable
 
-from hil.links.can_hub.bus import Bus
-from hil.links.can_hub.client import Client
-from hil.links.can_hub.client import NOBUS, RAW
-from hil.links.can_hub.protocol import (ECHO, HI, OK, Bcmmode, Echo, FdSend, Malformed, Open,
+from pipebot.hil.links.can_hub.bus import Bus
+from pipebot.hil.links.can_hub.client import Client
+from pipebot.hil.links.can_hub.client import NOBUS, RAW
+from pipebot.hil.links.can_hub.protocol import (ECHO, HI, OK, Bcmmode, Echo, FdSend, Malformed, Open,
                                         Overlong, Rawmode, Send)
-from hil.links.can_hub.stats import ClientInfo, HubStats
+from pipebot.hil.links.can_hub.stats import ClientInfo, HubStats
 
-log = logging.getLogger("hil.links.can_hub")
+log = logging.getLogger("pipebot.hil.links.can_hub")
 
 TURN_BYTES = 4096
 """Most bytes read and parsed from one client in one turn of the serving loop.

@@ -11,7 +11,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Callable, TypeVar
 
-from designer.errors import UserError
+from pipebot.common.errors import UserError
 
 T = TypeVar("T")
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import difflib
 from typing import Any, Iterable
 
-from designer.errors import UserError, shown
+from pipebot.common.errors import UserError, shown
 
 
 def suggest(name: str, choices: Iterable[str]) -> str:
