@@ -230,7 +230,7 @@ def _fmt(values: list, digits: int = 1) -> str:
 
 
 def _row(name: str, kind: str, runs: list[dict]) -> str:
-    from pipebot.hil.results.report import md_cell  # an error message is free text: its "|" must not split the row
+    from pipebot.hil.results.markdown_table import md_cell  # an error message is free text: its "|" must not split the row
 
     if any("error" in r for r in runs):
         errors = [r["error"] for r in runs if "error" in r]

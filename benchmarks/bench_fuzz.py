@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "firmware" / "fuzz"))
 import fuzz_run  # noqa: E402
 
-from pipebot.hil.results.report import md_cell  # noqa: E402
+from pipebot.hil.results.markdown_table import md_cell  # noqa: E402
 
 
 def clang_version() -> str:

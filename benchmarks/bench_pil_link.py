@@ -23,7 +23,7 @@ of the per-pair ratios: a pair shares the machine's load), and the floor's
 instruction counts against the harness's, step for step: the same steps,
 and equal but for about one step in 2,000 that differs by one instruction
 between any two runs (QEMU's ``-icount`` clock gains 2-3 ticks inside such
-a step; see hil/links/pil.py).
+a step; see hil/links/pil/frames.py).
 
 Run: ``python benchmarks/bench_pil_link.py [--repeat 5] [--core cortex-m3]``
 (needs qemu-system-arm and arm-none-eabi-gcc).
@@ -47,7 +47,7 @@ from pipebot.designer import config
 from pipebot.designer.design import make_design
 from pipebot.common.errors import UserError
 from pipebot.designer.firmware_build import Artifacts, build_firmware
-from pipebot.hil.links import pil
+from pipebot.hil.links.pil import frames, qemu
 from pipebot.hil.links.serial_link import read_frame_log
 from pipebot.hil.links.wire_codec import Wire
 from pipebot.hil.results.recorder import Recorder
@@ -116,11 +116,11 @@ def floor_run(elf: Path, core: str, wire: Wire, handshake: bytes, steps: list[by
     torque, status = (wire.by_name[n].can_id & 0xFF for n in ("TORQUE", "STATUS"))
     counts: list[tuple[int, int]] = []
     buf = bytearray()
-    with pil.QemuFirmware(elf, core) as q:
+    with qemu.QemuFirmware(elf, core) as q:
         sock = q.raw_port._socket  # noqa: SLF001 - the floor talks to pyserial's own socket, nothing on top
         sock.sendall(handshake)
         seen = False
-        deadline = time.monotonic() + pil.HELLO_TIMEOUT_S
+        deadline = time.monotonic() + qemu.HELLO_TIMEOUT_S
         while not seen:
             seen = any(p[0] == status for p in _frames(sock, buf, deadline))
         reads = 0
@@ -132,11 +132,11 @@ def floor_run(elf: Path, core: str, wire: Wire, handshake: bytes, steps: list[by
             while not answered:
                 reads += 1
                 for p in _frames(sock, buf, deadline):  # payload = msg_id | seq | data | crc
-                    if p[0] == pil.PIL_CYCLES_ID:
+                    if p[0] == frames.PIL_CYCLES_ID:
                         ticks = struct.unpack_from("<I", p, 2)[0]
                     answered = answered or p[0] == torque
             if ticks is not None:
-                counts.append((k, pil.ticks_to_instructions(ticks)))
+                counts.append((k, frames.ticks_to_instructions(ticks)))
         wall = time.perf_counter() - t0
     return {"steps_per_s": len(steps) / wall, "reads_per_step": reads / len(steps), "counts": counts}
 
@@ -152,7 +152,7 @@ def compare_counts(a: list[tuple[int, int]], b: list[tuple[int, int]]) -> tuple[
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
-    ap.add_argument("--core", default="cortex-m3", choices=sorted(pil.MACHINES))
+    ap.add_argument("--core", default="cortex-m3", choices=sorted(qemu.MACHINES))
     ap.add_argument("--scenario", default="paper-3")
     args = ap.parse_args()
     design = make_design(config.load(preset="paper"))

@@ -27,7 +27,7 @@ two runs of a pair back to back (so they share the machine's load):
     :func:`~hil.links.serial_link.read_available` until the answer's 0x00;
     and, to the same echo, the bare link: ``os.write``, ``select``,
     ``os.read`` on the pty (what pyserial's reads cost is the difference).
-  - can: a :class:`hil.links.can_hub.CanHub` in this process, as the harness
+  - can: a :class:`hil.links.can_hub.server.CanHub` in this process, as the harness
     starts it; link_echo.c (``socketcand`` mode) joins it as the firmware
     would (rawmode, TCP_NODELAY) and answers every 3 frames with a TORQUE
     frame; this side is python-can's ``socketcand`` bus with ``tcp_tune``,
@@ -67,6 +67,7 @@ from pipebot.common.errors import UserError
 from pipebot.designer.firmware_build import Artifacts, build_firmware
 from pipebot.hil.links.firmware_proc import FirmwareProcess
 from pipebot.hil.links.serial_link import read_frame_log
+from pipebot.hil.contract.transports import TRANSPORTS
 from pipebot.hil.links.wire_codec import Wire
 from pipebot.hil.robot import scenario
 from pipebot.hil.runners.session import TransportOptions, run
@@ -75,7 +76,6 @@ HERE = Path(__file__).resolve().parent
 ANSWER_TIMEOUT_S = 1.0
 COMPILE_TIMEOUT_S = 60.0
 FRAMES_PER_STEP = 3  # IMU, WHEELS, SYNC (hil/runners/lockstep.py)
-TRANSPORTS = ("sil", "serial", "can", "pil")
 
 
 def _bench_pil_link() -> Any:
@@ -227,7 +227,7 @@ def can_floor(echo: Path, steps: list[list[tuple[int, bytes]]], answer: tuple[in
     """Steps/s through the socketcand hub: python-can sends a step's frames, link_echo answers one."""
     import can
 
-    from pipebot.hil.links.can_hub import CanHub
+    from pipebot.hil.links.can_hub.server import CanHub
 
     can_id, data = answer
     reply = f"< send {can_id:03X} {len(data)} " + "".join(f"{b:02X} " for b in data) + ">"
@@ -289,12 +289,12 @@ def pair(transport: str, doc: dict, sc: scenario.Scenario, art: Artifacts, wire:
     if transport == "can":
         return harness, {"hub echo, python-can socketcand client (tcp_tune)":
                          can_floor(echo, can_steps, can_answer, opts.can_channel)}
-    raise SystemExit(f"--transports: unknown transport {transport!r} (sil, serial, can, pil)")
+    raise SystemExit(f"--transports: unknown transport {transport!r} ({', '.join(TRANSPORTS)})")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--transports", default="sil,serial,can,pil")
+    ap.add_argument("--transports", default=",".join(TRANSPORTS))
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     transports = args.transports.split(",")

@@ -1,7 +1,7 @@
 """One documented input key: what docs/config.md prints for it (``pipebot config-doc``).
 
-The config schema (designer/config.py), the scenario schema (hil/robot/scenario.py) and the faults'
-(hil/faults/spec.py) each declare their keys with these fields beside the code that checks them, from
+The config schema (designer/config.py), the scenario schema (hil/contract/scenario_keys.py) and the faults'
+(hil/contract/fault_schema.py) each declare their keys with these fields beside the code that checks them, from
 the same constants, so that the reference cannot drift from what is accepted.
 """
 from __future__ import annotations

@@ -2,9 +2,13 @@
 
 acados-style: the templates in templates/ carry numbers and dimensions only;
 :func:`context` turns design.json into the names and values they print, and
-the algorithm stays in the hand-written core (firmware/core). Rendering is a
-pure function of design.json: no date, no path, no environment, so the same
-design gives byte-identical files.
+the algorithm stays in the hand-written core (firmware/core). One template is
+a code generator instead, and says so: templates/pb_ctrl_step_design.c.j2, the
+control step specialised to the design, whose shape (products, widths,
+clamps) follows the design's proof; designer/step_codegen.py builds its C
+expressions (docs/firmware.md says why it is generated, not hand-written).
+Rendering is a pure function of design.json: no date, no path, no
+environment, so the same design gives byte-identical files.
 """
 from __future__ import annotations
 
@@ -32,7 +36,7 @@ OUTPUTS = {
 
 
 # Control periods between two sends of each cyclic message: the firmware sends TORQUE every period
-# and STATUS every 10, COUNTERS, REJECTS and SEQUENCE every 100 (firmware/core/pb_app.c, STATUS_EVERY,
+# and STATUS every 10, COUNTERS, REJECTS and SEQUENCE every 100 (firmware/app/pb_app_period.c, STATUS_EVERY,
 # COUNTERS_EVERY); the harness IMU, WHEELS and (lockstep) SYNC every period. hil/links/link_budget.py
 # budgets the same rates (tests/test_dbc_attributes.py holds the two equal). A message not named here is
 # sent on an event: SETPOINT when the set-point or the mode changes.
@@ -163,7 +167,7 @@ def context(doc: dict[str, Any]) -> dict[str, Any]:
         "timing": timing, "formats": formats, "lqr": lqr, "pid": pid_m, "supervisor": supervisor,
         "messages": wire.messages(doc),
         "cycle_ms": cycle_times_ms(doc),
-        **step_context(doc),  # the specialised step (designer/step_codegen.py)
+        **step_context(doc),  # the specialised step's C expressions (designer/step_codegen.py)
     }
 
 

@@ -14,7 +14,7 @@ from typing import Any, Callable
 import numpy as np
 
 from pipebot.common.errors import ConfigError, shown
-from pipebot.common.toml_checks import suggest as _suggest
+from pipebot.common.validate import Validator, choice_problem, key_shown as _key, range_problem, suggest as _suggest
 from pipebot.common.keydoc import KeyDoc
 from pipebot.common.tomlfile import parse_validated, read_text
 
@@ -33,15 +33,16 @@ class Rule:
         return self.test(value)
 
 
-_positive = Rule(lambda v: None if v > 0 else "must be > 0", "> 0")
-_non_negative = Rule(lambda v: None if v >= 0 else "must be >= 0", ">= 0")
+# the words of every range and choice are pipebot.common.validate's, as for a scenario or a sweep spec
+_positive = Rule(lambda v: range_problem(v, 0.0, low_open=True), "> 0")
+_non_negative = Rule(lambda v: range_problem(v, 0.0), ">= 0")
 
 
 def _float_range(lo: float, hi: float, why: str) -> Rule:
     def check(v: float) -> str | None:
         if v <= 0 < lo:
             return "must be > 0"
-        return None if lo <= v <= hi else f"must be from {lo:g} to {hi:g} ({why})"
+        return range_problem(v, lo, hi, why=why)
     return Rule(check, f"{lo:g} to {hi:g}")
 
 
@@ -57,18 +58,18 @@ MAX_FLOW_MPS = 10.0
 
 def _one_of(*choices: str) -> Rule:
     def check(v: Any) -> str | None:
-        return None if v in choices else "must be one of " + ", ".join(repr(c) for c in choices)
+        return choice_problem(v, choices)
     return Rule(check, " or ".join(f'"{c}"' for c in choices))
 
 
 def _int_range(lo: int, hi: int) -> Rule:
     def check(v: Any) -> str | None:
-        return None if lo <= v <= hi else f"must be an integer from {lo} to {hi}"
+        return range_problem(v, lo, hi, integer=True)
     return Rule(check, f"{lo} to {hi}")
 
 
-_flow = Rule(lambda v: None if abs(v) <= MAX_FLOW_MPS else
-             f"must be within +-{MAX_FLOW_MPS:g} m/s (water mains run at 1-3 m/s)", f"-{MAX_FLOW_MPS:g} to {MAX_FLOW_MPS:g}")
+_flow = Rule(lambda v: range_problem(v, -MAX_FLOW_MPS, MAX_FLOW_MPS, unit="m/s", why="water mains run at 1-3 m/s"),
+             f"-{MAX_FLOW_MPS:g} to {MAX_FLOW_MPS:g}")
 # Q and R: symmetric, Q positive semi-definite and R positive definite (_check_weights, eq. 5)
 _weights = {"Q": Rule(lambda v: None, "symmetric, positive semi-definite"),
             "R": Rule(lambda v: None, "symmetric, positive definite")}
@@ -180,11 +181,6 @@ class Config:
         return validate(raw, self.source)
 
 
-def _key(name: str) -> str:
-    """A key as the file spells it, or its bounded repr when it is long or holds control characters."""
-    return name if name.isprintable() and len(name) <= 60 else shown(name)
-
-
 def _float(v: int | float) -> float:
     """``float(v)``, inf for an integer beyond the float range (``robot.mass_kg = 10**400``)."""
     try:
@@ -193,22 +189,16 @@ def _float(v: int | float) -> float:
         return math.inf
 
 
+_v = Validator(ConfigError)
+
+
 def _coerce(where: str, key: Key, value: Any, name: str) -> Any:
     if key.kind == "float":
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where}: must be a number, got {shown(value)}")
-        if not math.isfinite(_float(value)):
-            raise ConfigError(f"{where}: must be finite, got {shown(value)}")
-        value = float(value)
-        return value
+        return _v.number(where, value)
     if key.kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: must be an integer, got {shown(value)}")
-        return value
+        return _v.integer(where, value)
     if key.kind == "str":
-        if not isinstance(value, str):
-            raise ConfigError(f"{where}: must be a string, got {shown(value)}")
-        return value
+        return _v.string(where, value)
     return _coerce_matrix(where, value, MATRIX_SIZES[name])
 
 

@@ -1,7 +1,9 @@
 """Building the firmware: regenerate when the design changed, then make.
 
 Used by ``pipebot build``, the tests and the HIL harness, so that all of
-them compile exactly the same way (firmware/Makefile).
+them compile exactly the same way (firmware/Makefile). The harness's own
+library on the firmware's sources, the batched engine's, is built by
+hil/batch/build.py through :func:`run_make`.
 """
 from __future__ import annotations
 
@@ -40,7 +42,7 @@ class Artifacts:
 
 
 def firmware_dir() -> Path:
-    """The firmware sources (installed as ``pipebot_firmware``)."""
+    """The firmware sources and their Makefile (package data of ``pipebot.firmware``)."""
     return Path(str(importlib.resources.files("pipebot.firmware")))
 
 
@@ -51,6 +53,52 @@ def generated_hash(gen_dir: Path) -> str | None:
     except OSError:
         return None
     return match.group(1) if match else None
+
+
+def ctrl_make_args(ctrl: str) -> tuple[str, list[str]]:
+    """The output folders' suffix and make's arguments for control step ``ctrl``.
+
+    Parameters
+    ----------
+    ctrl : str
+        "design" (the step specialised to the design: ``("", [])``) or "generic"
+        (``("-generic", ["CTRL=generic"])``).
+
+    Raises
+    ------
+    UserError
+        For any other step.
+    """
+    if ctrl not in CTRL_STEPS:
+        raise UserError(f"control step {ctrl!r}: choose one of {', '.join(CTRL_STEPS)}")
+    return ("-generic", ["CTRL=generic"]) if ctrl == "generic" else ("", [])
+
+
+def ensure_generated(doc: dict[str, Any], build: Path) -> tuple[Path, bool]:
+    """``build/generated`` rendered from ``doc``, unless it already is.
+
+    Rendered only when the design hash in its pb_design.h is not ``doc``'s, so make's
+    timestamps hold and only what changed is rebuilt.
+
+    Parameters
+    ----------
+    doc : dict
+        ``design.json`` as a dict.
+    build : Path
+        The build folder.
+
+    Returns
+    -------
+    tuple of (Path, bool)
+        The generated folder, and whether it was rendered now.
+    """
+    gen = build / "generated"
+    regenerated = generated_hash(gen) != doc["design_hash"]
+    if regenerated:
+        from pipebot.designer.codegen import generate  # jinja2 and the templates: only when rendering
+
+        generate(doc, gen)
+    return gen, regenerated
 
 
 def build_firmware(doc: dict[str, Any], build_dir: str | Path = DEFAULT_BUILD_DIR, cc: str = "gcc",
@@ -79,63 +127,37 @@ def build_firmware(doc: dict[str, Any], build_dir: str | Path = DEFAULT_BUILD_DI
     """
     if target != "host" and target not in CORTEX_M_TARGETS:
         raise UserError(f"--target {target}: choose one of host, {', '.join(CORTEX_M_TARGETS)}")
-    if ctrl not in CTRL_STEPS:
-        raise UserError(f"control step {ctrl!r}: choose one of {', '.join(CTRL_STEPS)}")
-    suffix, ctrl_args = ("-generic", ["CTRL=generic"]) if ctrl == "generic" else ("", [])
+    suffix, ctrl_args = ctrl_make_args(ctrl)
     build = Path(build_dir).resolve()
-    gen = build / "generated"
-    regenerated = generated_hash(gen) != doc["design_hash"]
-    if regenerated:
-        from pipebot.designer.codegen import generate  # jinja2 and the templates: only when rendering
-
-        generate(doc, gen)
+    gen, regenerated = ensure_generated(doc, build)
     if target in CORTEX_M_TARGETS:
         return _build_cortex_m(build, gen, regenerated, target, cc, suffix, ctrl_args)
     if shutil.which(cc) is None:
         raise UserError(f"--cc {cc}: no such compiler on PATH; install it or choose gcc/clang")
     out = build / f"fw-{Path(cc).name}{suffix}"
-    _make(build, gen, out, [f"CC={cc}", *ctrl_args, *targets], f"with {cc}")
+    run_make(build, gen, out, [f"CC={cc}", *ctrl_args, *targets], f"with {cc}")
     return Artifacts(out / "pipebot-fw", out / "libpipebot_sil.so", gen, regenerated)
 
 
-def build_batch_library(doc: dict[str, Any], plant_dir: str | Path, plant_cflags: tuple[str, ...] | list[str],
-                        build_dir: str | Path = DEFAULT_BUILD_DIR, cc: str = "gcc", ctrl: str = "design") -> Path:
-    """The batched engine's library, ``build_dir/fw-CC/libpipebot_batch.so`` (make's ``batch`` target).
-
-    The SIL library's sources (core, codec, ``ports/sil/pb_sil.c``) plus
-    ``ports/sil/pb_sil_batch.c`` and the plant model ``plant_dir/pb_plant_model.c``,
-    compiled with ``plant_cflags``. The caller writes that folder
-    (hil/batch/clib.py, with hil/robot/plant_c.py: the designer does not know
-    the plant). Regenerates ``build_dir/generated`` when it is not from
-    ``doc``; make rebuilds only what changed, like the SIL library.
-
-    Raises
-    ------
-    UserError
-        When the compiler is missing or the build fails.
-    """
-    if ctrl not in CTRL_STEPS:
-        raise UserError(f"control step {ctrl!r}: choose one of {', '.join(CTRL_STEPS)}")
-    suffix, ctrl_args = ("-generic", ["CTRL=generic"]) if ctrl == "generic" else ("", [])
-    build = Path(build_dir).resolve()
-    gen = build / "generated"
-    if generated_hash(gen) != doc["design_hash"]:
-        from pipebot.designer.codegen import generate  # jinja2 and the templates: only when rendering
-
-        generate(doc, gen)
-    if shutil.which(cc) is None:
-        raise UserError(f"--cc {cc}: no such compiler on PATH; install it or choose gcc/clang")
-    out = build / f"fw-{Path(cc).name}{suffix}"
-    _make(build, gen, out, [f"CC={cc}", *ctrl_args, f"PLANT={Path(plant_dir).resolve()}",
-                            "PLANT_CFLAGS=" + " ".join(plant_cflags), "batch"], f"(batch library) with {cc}")
-    return out / "libpipebot_batch.so"
-
-
-def _make(build: Path, gen: Path, out: Path, args: list[str], what: str) -> None:
+def run_make(build: Path, gen: Path, out: Path, args: list[str], what: str) -> None:
     """Run firmware/Makefile, bounded; a failure is one line with the compiler's last lines.
 
     CFLAGS and friends from the environment are dropped: the Makefile's
     strict flags are the contract (pass CFLAGS to make by hand to change them).
+
+    Parameters
+    ----------
+    build, gen, out : Path
+        make's ``BUILD``, ``GEN`` (the generated sources) and ``OUT`` (where the outputs go).
+    args : list of str
+        More variables and the targets, e.g. ``["CC=gcc", "host"]``.
+    what : str
+        Said in the error, after "the firmware build failed".
+
+    Raises
+    ------
+    UserError
+        make is missing, took longer than MAKE_TIMEOUT_S, or failed.
     """
     if shutil.which("make") is None:
         raise UserError("make is not installed; `apt-get install make`")
@@ -156,7 +178,7 @@ def _build_cortex_m(build: Path, gen: Path, regenerated: bool, target: str, cc: 
     if shutil.which(ARM_CC) is None:
         raise UserError(f"--target {target} needs {ARM_CC}, which is not installed; `{ARM_INSTALL}`")
     out = build / f"fw-{target}{suffix}"
-    _make(build, gen, out, [*ctrl_args, target], f"for {target}")
+    run_make(build, gen, out, [*ctrl_args, target], f"for {target}")
     host = build / f"fw-{Path(cc).name}{suffix}"
     return Artifacts(host / "pipebot-fw", host / "libpipebot_sil.so", gen, regenerated,
                      elf=out / f"pipebot-fw-{target}.elf")

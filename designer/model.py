@@ -13,7 +13,7 @@ This function is the one source of the dynamics: the linearization, the
 sampled-loop check and the HIL plant all call :func:`derivatives` or the RK4
 sub-step built on it. The equations are written once, over a backend that
 supplies sin/cos (``_derivatives``): on floats with ``math`` they are
-:func:`derivatives_tuple`; traced by designer/model_trace.py they become the
+:func:`derivatives_tuple`; traced by hil/robot/model_trace.py they become the
 C of the compiled plant (hil/robot/plant_c.py), operation for operation.
 """
 from __future__ import annotations
@@ -145,7 +145,7 @@ class ModelConstants(NamedTuple):
 
 # The equations, written once over a backend ``m`` (``math`` on floats; the
 # tracer's TRACE_MATH on symbols, which turns them into C). Only + - * /,
-# unary minus, abs and m.sin/m.cos: designer/model_trace.py refuses branches
+# unary minus, abs and m.sin/m.cos: hil/robot/model_trace.py refuses branches
 # on the values, so the C cannot drift from this source.
 
 def _drag_force(P: ModelConstants, v: Any) -> Any:

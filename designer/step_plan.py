@@ -7,10 +7,11 @@ are known, and :func:`designer.fixedpoint.worst_case`'s argument gives the
 largest magnitude of every intermediate; this module carries that argument
 down to each product and partial sum, in the order the specialised step
 (templates/pb_ctrl_step_design.c.j2) evaluates them, and gives each its width:
-``int32`` where ``|value| <= 2**31 - 1`` is proven, else ``int64``.
+``int32`` where ``|value| <= 2**31 - 1`` is proven, else ``int64``
+(the ledger and the shift rules it is written in: designer/step_bounds.py).
 
-The evaluation, per wheel i (designer/bittrue.py is the same arithmetic in
-the generic order; integer addition is exact, so the order changes no bit):
+The evaluation, per wheel i (designer/bittrue.py computes the same values;
+integer addition is exact, so the order changes no bit):
 
     L_i   = sum_j G[i][j] x_j                 nonzero gains only, eq. (6)
     P     = PV v - PW w_i
@@ -42,10 +43,10 @@ Proof obligations, every one a sum of magnitudes (never a sample):
   ``2**(k-s)`` is subtracted, which is exact since ``2**k`` is a multiple of
   ``2**s``.
 
-The plan is recorded in design.json under ``fixed_point.specialised_step``;
-:func:`evaluate` runs the plan's arithmetic in Python integers and records
-every intermediate, so tests hold it against :func:`designer.bittrue.step`
-and against the bounds with adversarial inputs.
+The plan is recorded in design.json under ``fixed_point.specialised_step``.
+``designer.bittrue.step(..., trace, plan)`` traces every intermediate under
+the plan's names as the specialised step evaluates it, so tests hold the
+bounds against adversarial inputs, and the one evaluator against both C steps.
 """
 from __future__ import annotations
 
@@ -53,31 +54,16 @@ from dataclasses import dataclass, field
 from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any
 
-from pipebot.designer.qformat import QFormat, saturate
+from pipebot.designer.qformat import QFormat
+from pipebot.designer.step_bounds import Ledger, Quantity, biased_width, shift_offset, shifted_bound, width
 
 if TYPE_CHECKING:  # the plan needs only the design's numbers: no numerics imported here
     from pipebot.designer.fixedpoint import FixedPointDesign
 
 STATE_INPUTS = ("phi", "phidot", "psi", "psidot")
 
-INT32_MAX = (1 << 31) - 1
-INT64_MAX = (1 << 63) - 1
-UINT32_LIMIT = 1 << 32
 WHEELS = 3
 C_INPUT_BITS = 16  # the step takes int16_t words
-
-
-@dataclass(frozen=True)
-class Quantity:
-    """One intermediate of the step: its proven magnitude bound and its C width."""
-
-    bound: int
-    bits: int
-    why: str
-
-    def as_dict(self) -> dict[str, object]:
-        """``{"bound", "bits", "why"}``, as design.json records it."""
-        return {"bound": self.bound, "bits": self.bits, "why": self.why}
 
 
 @dataclass(frozen=True)
@@ -138,47 +124,27 @@ class StepPlan:
         }
 
 
-def _width(bound: int, name: str) -> int:
-    if bound > INT64_MAX:
-        raise AssertionError(f"{name}: bound {bound} exceeds int64; the fixed-point design is not proven")
-    return 32 if bound <= INT32_MAX else 64
+@dataclass(frozen=True)
+class _Words:
+    """What the proof assumes of the inputs: signal words of ``ws`` bits."""
 
+    ws: int
 
-def _shift_offset(bound: int, half: int, shift: int) -> int:
-    """``k`` with ``2**k > bound + half`` and ``k >= shift``: the offset that makes a floor shift unsigned.
+    @property
+    def x_max(self) -> int:
+        return 1 << (self.ws - 1)
 
-    The biased value is below ``2**(k+1)``, so it must fit 64 bits: ``k <= 63``
-    (a proven design's sums are below 2**63, so this holds).
-    """
-    k = max(shift, (bound + half).bit_length())
-    if k > 63:
-        raise AssertionError(f"a floor shift of |v| <= {bound} needs an offset of 2^{k}: beyond uint64")
-    return k
+    @property
+    def dx_max(self) -> int:
+        return (1 << self.ws) - 1
 
+    @property
+    def word(self) -> str:
+        return f"|word| 2^{self.ws - 1}"
 
-def _shifted_bound(bound: int, half: int, shift: int) -> int:
-    """Largest ``|floor((v + half) / 2**shift)|`` over ``|v| <= bound``."""
-    return max((bound + half) >> shift, -((-bound + half) >> shift))
-
-
-class _Builder:
-    """Collects quantities in evaluation order."""
-
-    def __init__(self) -> None:
-        self.q: dict[str, Quantity] = {}
-
-    def add(self, name: str, bound: int, why: str, bits: int | None = None) -> Quantity:
-        q = Quantity(bound, _width(bound, name) if bits is None else bits, why)
-        self.q[name] = q
-        return q
-
-    def chain(self, name: str, terms: list[tuple[str, int, str]], why: str, bits: int | None = None) -> Quantity:
-        """A sum of products evaluated left to right, int32 only if the whole sum fits (or ``bits``, wider)."""
-        total = sum(b for _, b, _ in terms)
-        bits = max(bits or 32, _width(total, name))
-        for tname, b, twhy in terms:
-            self.add(tname, b, f"{twhy}; a term of {name}, so int{bits}", bits)
-        return self.add(name, total, f"{why}: the sum of its terms' bounds", bits)
+    @property
+    def diff(self) -> str:
+        return f"|difference| 2^{self.ws} - 1"
 
 
 def mirrors(lqr: list[list[int]]) -> dict[int, dict[str, Any]]:
@@ -242,266 +208,150 @@ def plan(d: "FixedPointDesign") -> StepPlan:
     ws = d.formats["phi"].word_bits
     if any(d.formats[n].word_bits != ws for n in (*STATE_INPUTS, "omega", "v_ref")):
         raise AssertionError("every input has the same signal word")
-    x_max = 1 << (ws - 1)
-    dx_max = (1 << ws) - 1
+    words = _Words(ws)
     p = d.pid
-    il, dl, tl = p["i_limit"], p["d_limit"], p["tau_limit"]
-    b = _Builder()
+    nearest = d.rounding == "nearest"
+    led = Ledger()
     zero = [f"G[{i}][{j}]" for i in range(WHEELS) for j in range(4) if d.lqr[i][j] == 0]
     zero += [k for k in ("pv", "pw", "iv", "iw", "dv", "dw", "a") if p[k] == 0]
-    word = f"|word| 2^{ws - 1}"
-    diff = f"|difference| 2^{ws} - 1"
-
-    # LQR, eq. (6), per wheel; a wheel mirroring another reuses its column sums
     shares = mirrors(d.lqr)
-    base_of = {v["from"]: (k, v) for k, v in shares.items()}
-    lqr_bounds = []
-    for i in range(WHEELS):
-        def term(j: int) -> tuple[str, int, str]:
-            return (f"w{i}.G{i}{j}*{STATE_INPUTS[j]}", abs(d.lqr[i][j]) * x_max,
-                    f"|G{i}{j}| {abs(d.lqr[i][j])} * {word}")
-
-        cols = [j for j in range(4) if d.lqr[i][j] != 0]
-        if i in shares:
-            sh = shares[i]
-            base = lqr_bounds[sh["from"]]
-            b.add(f"w{i}.L", base, f"G{i} is G{sh['from']} with columns {sh['opposite']} negated: L_{i} = "
-                                   "same - opposite, no products of its own", b.q[f"w{sh['from']}.L"].bits)
-            lqr_bounds.append(base)
-        elif i in base_of:
-            _, sh = base_of[i]
-            total = sum(term(j)[1] for j in cols)
-            bits = _width(total, f"w{i}.L")
-            same = b.chain(f"w{i}.L.same", [term(j) for j in sh["same"]],
-                           f"columns {sh['same']}, equal in G{base_of[i][0]}", bits)
-            opp = b.chain(f"w{i}.L.opposite", [term(j) for j in sh["opposite"]],
-                          f"columns {sh['opposite']}, negated in G{base_of[i][0]}", bits)
-            lqr_bounds.append(b.add(f"w{i}.L", same.bound + opp.bound, f"L_{i} = same + opposite, "
-                                                                       f"{len(cols)} nonzero products", bits).bound)
-        elif cols:
-            lqr_bounds.append(b.chain(f"w{i}.L", [term(j) for j in cols], f"L_{i}, {len(cols)} nonzero products").bound)
-        else:
-            lqr_bounds.append(0)
-
-    # P and the integrator increment: the v_ref product is shared by the wheels
-    def pid_pair(name: str, kv: str, kw: str, what: str) -> int:
-        terms = []
-        if p[kv]:
-            terms.append((f"{kv}*v_ref", abs(p[kv]) * x_max, f"|{kv.upper()}| {abs(p[kv])} * {word}, once for all wheels"))
-        if p[kw]:
-            terms.append((f"{kw}*omega", abs(p[kw]) * x_max, f"|{kw.upper()}| {abs(p[kw])} * {word}"))
-        return b.chain(name, terms, what).bound if terms else 0
-
-    prop = pid_pair("P", "pv", "pw", "P = PV v - PW w_i")
-    inc = pid_pair("inc", "iv", "iw", "inc = IV v - IW w_i")
-    i_sum = il + inc
-    if inc:
-        b.add("I+inc", i_sum, f"|I| {il} (i_limit, by induction) + |inc| {inc}; before the clamp")
-    clamps: dict[str, dict[str, object]] = {
-        "integrator": {"acts": inc > 0, "why": (f"|I + inc| <= {i_sum} > i_limit {il}: kept" if inc else
-                                                "IV = IW = 0: I never changes, no update and no clamp")},
-    }
-
-    # the derivative filter
-    drive_terms = []
-    if p["dv"]:
-        drive_terms.append(("dv*dv_ref", abs(p["dv"]) * dx_max, f"|DV| {abs(p['dv'])} * {diff}"))
-    if p["dw"]:
-        drive_terms.append(("dw*domega", abs(p["dw"]) * dx_max, f"|DW| {abs(p['dw'])} * {diff}"))
-    drive = b.chain("drive", drive_terms, "drive = DV (v - v_prev) - DW (w_i - w_prev)").bound if drive_terms else 0
+    lqr_bounds = _lqr_sums(led, d.lqr, shares, words)
+    prop = _pid_pair(led, p, words, "P", "pv", "pw", "P = PV v - PW w_i")
+    inc = _pid_pair(led, p, words, "inc", "iv", "iw", "inc = IV v - IW w_i")
+    clamps = {"integrator": _integrator(led, p["i_limit"], inc)}
     f_g = d.a_frac_bits
-    nearest = d.rounding == "nearest"
     half_a = (1 << (f_g - 1)) if nearest and f_g > 0 else 0
-    a_prod = abs(p["a"]) * dl
-    decay_k = None
-    if p["a"]:
-        b.add("A*D", a_prod, f"|A| {abs(p['a'])} * |D| {dl} (d_limit, by induction)")
-        if f_g > 0:
-            decay_k = _shift_offset(a_prod, half_a, f_g)
-            top = a_prod + half_a + (1 << decay_k)
-            b.add("A*D+bias", top, f"A D + {half_a} (rounding) + 2^{decay_k} (offset), in [0, 2^{decay_k + 1}): "
-                                     "shifted as unsigned", 32 if top < UINT32_LIMIT else 64)
-            decay = _shifted_bound(a_prod, half_a, f_g)
-            b.add("decay", decay, f"floor((A D + {half_a}) / 2^{f_g}), |A D| {a_prod}")
-        else:
-            decay = a_prod
-            b.add("decay", decay, "A_FRAC = 0: the product itself")
-    else:
-        decay = 0
-    d_sum = decay + drive
-    b.add("decay+drive", d_sum, f"|decay| {decay} + |drive| {drive}; the new D")
+    decay_k, d_sum = _derivative(led, p, f_g, half_a, words)
+    dl = p["d_limit"]
     clamps["derivative"] = {
         "acts": d_sum > dl,
         "why": (f"|decay + drive| <= {d_sum} <= d_limit {dl}: never acts, dropped" if d_sum <= dl else
                 f"|decay + drive| <= {d_sum} > d_limit {dl}: kept"),
     }
-    d_state = min(d_sum, dl)
-
-    # the output sum: the state terms first (int32 while it fits), then P, then L
-    order = ["I", "D"] + (["P"] if prop else []) + ["L"]
-    out_q = []
-    for i in range(WHEELS):
-        acc = il + d_state
-        b.add(f"w{i}.I+D", acc, f"|I| {il} + |D| {d_state}")
-        names = ["I", "D"]
-        if prop:
-            acc += prop
-            names.append("P")
-            b.add(f"w{i}.I+D+P", acc, f"+ |P| {prop}")
-        if lqr_bounds[i]:
-            acc += lqr_bounds[i]
-            names.append("L")
-            b.add(f"w{i}.total", acc, f"+ |L_{i}| {lqr_bounds[i]}: the output sum")
-        else:
-            b.add(f"w{i}.total", acc, f"L_{i} = 0 (every gain of the row is zero): the output sum")
-        out_q.append(acc)
+    totals = _output_sums(led, p["i_limit"], min(d_sum, dl), prop, lqr_bounds)
     s = d.out_shift
     half = (1 << (s - 1)) if nearest and s > 0 else 0
-    out_k = None
+    out_k, clamps["torque"] = _output_shift(led, totals, s, half, p["tau_limit"])
+    order = ["I", "D"] + (["P"] if prop else []) + ["L"]
+    return StepPlan(led.q, tuple(zero), clamps, ws, out_k, decay_k, s, f_g, half, half_a, order, shares)
+
+
+def _lqr_sums(led: Ledger, lqr: list[list[int]], shares: dict[int, dict[str, Any]], words: _Words) -> list[int]:
+    """LQR, eq. (6), per wheel; a wheel mirroring another reuses its column sums. Returns each ``|L_i|`` bound."""
+    base_of = {v["from"]: (k, v) for k, v in shares.items()}
+    bounds: list[int] = []
+    for i in range(WHEELS):
+        def term(j: int) -> tuple[str, int, str]:
+            return (f"w{i}.G{i}{j}*{STATE_INPUTS[j]}", abs(lqr[i][j]) * words.x_max,
+                    f"|G{i}{j}| {abs(lqr[i][j])} * {words.word}")
+
+        cols = [j for j in range(4) if lqr[i][j] != 0]
+        if i in shares:
+            sh = shares[i]
+            base = bounds[sh["from"]]
+            led.add(f"w{i}.L", base, f"G{i} is G{sh['from']} with columns {sh['opposite']} negated: L_{i} = "
+                                     "same - opposite, no products of its own", led.q[f"w{sh['from']}.L"].bits)
+            bounds.append(base)
+        elif i in base_of:
+            mirror, sh = base_of[i]
+            bits = width(sum(term(j)[1] for j in cols), f"w{i}.L")
+            same = led.chain(f"w{i}.L.same", [term(j) for j in sh["same"]],
+                             f"columns {sh['same']}, equal in G{mirror}", bits)
+            opp = led.chain(f"w{i}.L.opposite", [term(j) for j in sh["opposite"]],
+                            f"columns {sh['opposite']}, negated in G{mirror}", bits)
+            bounds.append(led.add(f"w{i}.L", same.bound + opp.bound, f"L_{i} = same + opposite, "
+                                                                     f"{len(cols)} nonzero products", bits).bound)
+        elif cols:
+            bounds.append(led.chain(f"w{i}.L", [term(j) for j in cols], f"L_{i}, {len(cols)} nonzero products").bound)
+        else:
+            bounds.append(0)
+    return bounds
+
+
+def _pid_pair(led: Ledger, p: dict[str, int], words: _Words, name: str, kv: str, kw: str, what: str) -> int:
+    """P or the integrator increment, ``KV v - KW w_i``: the v_ref product is shared by the wheels. Returns its bound."""
+    terms = []
+    if p[kv]:
+        terms.append((f"{kv}*v_ref", abs(p[kv]) * words.x_max,
+                      f"|{kv.upper()}| {abs(p[kv])} * {words.word}, once for all wheels"))
+    if p[kw]:
+        terms.append((f"{kw}*omega", abs(p[kw]) * words.x_max, f"|{kw.upper()}| {abs(p[kw])} * {words.word}"))
+    return led.chain(name, terms, what).bound if terms else 0
+
+
+def _integrator(led: Ledger, il: int, inc: int) -> dict[str, object]:
+    """``I + inc`` before its clamp; the clamp acts unless I never changes (IV = IW = 0)."""
+    i_sum = il + inc
+    if inc:
+        led.add("I+inc", i_sum, f"|I| {il} (i_limit, by induction) + |inc| {inc}; before the clamp")
+    return {"acts": inc > 0, "why": (f"|I + inc| <= {i_sum} > i_limit {il}: kept" if inc else
+                                     "IV = IW = 0: I never changes, no update and no clamp")}
+
+
+def _derivative(led: Ledger, p: dict[str, int], f_g: int, half_a: int, words: _Words) -> tuple[int | None, int]:
+    """The derivative filter: drive, ``A D`` and its biased shift, the new D. Returns (decay offset k, ``|D|`` bound)."""
+    drive_terms = []
+    if p["dv"]:
+        drive_terms.append(("dv*dv_ref", abs(p["dv"]) * words.dx_max, f"|DV| {abs(p['dv'])} * {words.diff}"))
+    if p["dw"]:
+        drive_terms.append(("dw*domega", abs(p["dw"]) * words.dx_max, f"|DW| {abs(p['dw'])} * {words.diff}"))
+    drive = (led.chain("drive", drive_terms, "drive = DV (v - v_prev) - DW (w_i - w_prev)").bound
+             if drive_terms else 0)
+    dl = p["d_limit"]
+    a_prod = abs(p["a"]) * dl
+    decay_k = None
+    if p["a"]:
+        led.add("A*D", a_prod, f"|A| {abs(p['a'])} * |D| {dl} (d_limit, by induction)")
+        if f_g > 0:
+            decay_k = shift_offset(a_prod, half_a, f_g)
+            top = a_prod + half_a + (1 << decay_k)
+            led.add("A*D+bias", top, f"A D + {half_a} (rounding) + 2^{decay_k} (offset), in [0, 2^{decay_k + 1}): "
+                                     "shifted as unsigned", biased_width(top))
+            decay = shifted_bound(a_prod, half_a, f_g)
+            led.add("decay", decay, f"floor((A D + {half_a}) / 2^{f_g}), |A D| {a_prod}")
+        else:
+            decay = a_prod
+            led.add("decay", decay, "A_FRAC = 0: the product itself")
+    else:
+        decay = 0
+    d_sum = decay + drive
+    led.add("decay+drive", d_sum, f"|decay| {decay} + |drive| {drive}; the new D")
+    return decay_k, d_sum
+
+
+def _output_sums(led: Ledger, il: int, d_state: int, prop: int, lqr_bounds: list[int]) -> list[int]:
+    """Each wheel's output sum: the state terms first (int32 while it fits), then P, then L. Returns the bounds."""
+    totals = []
+    for i in range(WHEELS):
+        acc = il + d_state
+        led.add(f"w{i}.I+D", acc, f"|I| {il} + |D| {d_state}")
+        if prop:
+            acc += prop
+            led.add(f"w{i}.I+D+P", acc, f"+ |P| {prop}")
+        if lqr_bounds[i]:
+            acc += lqr_bounds[i]
+            led.add(f"w{i}.total", acc, f"+ |L_{i}| {lqr_bounds[i]}: the output sum")
+        else:
+            led.add(f"w{i}.total", acc, f"L_{i} = 0 (every gain of the row is zero): the output sum")
+        totals.append(acc)
+    return totals
+
+
+def _output_shift(led: Ledger, totals: list[int], s: int, half: int, tl: int) -> tuple[int | None, dict[str, object]]:
+    """The output's biased shift (one offset for the three wheels) and whether the torque saturation can act."""
+    out_k = max(shift_offset(tb, half, s) for tb in totals) if s > 0 else None
     out_bounds = []
-    for i in range(WHEELS):
-        tb = out_q[i]
-        if s > 0:
-            out_k = max(out_k or 0, _shift_offset(tb, half, s))
-    for i in range(WHEELS):
-        tb = out_q[i]
-        if s > 0:
+    for i, tb in enumerate(totals):
+        if out_k is not None:
             top = tb + half + (1 << out_k)
-            b.add(f"w{i}.total+bias", top, f"total + {half} (rounding) + 2^{out_k} (offset), in "
-                                             f"[0, 2^{out_k + 1}): shifted as unsigned", 32 if top < UINT32_LIMIT else 64)
-            ob = _shifted_bound(tb, half, s)
-            b.add(f"w{i}.out", ob, f"floor((total + {half}) / 2^{s}), |total| {tb}; before saturation")
+            led.add(f"w{i}.total+bias", top, f"total + {half} (rounding) + 2^{out_k} (offset), in "
+                                             f"[0, 2^{out_k + 1}): shifted as unsigned", biased_width(top))
+            ob = shifted_bound(tb, half, s)
+            led.add(f"w{i}.out", ob, f"floor((total + {half}) / 2^{s}), |total| {tb}; before saturation")
         else:
             ob = tb
-            b.add(f"w{i}.out", ob, "out_shift = 0: the output sum itself; before saturation")
+            led.add(f"w{i}.out", ob, "out_shift = 0: the output sum itself; before saturation")
         out_bounds.append(ob)
-    clamps["torque"] = {
-        "acts": max(out_bounds) > tl,
-        "why": (f"|out| <= {max(out_bounds)} > tau_limit {tl}: kept" if max(out_bounds) > tl else
-                f"|out| <= {max(out_bounds)} <= tau_limit {tl}: never saturates"),
-    }
-    return StepPlan(b.q, tuple(zero), clamps, ws, out_k, decay_k, s, f_g, half, half_a, order, shares)
-
-
-# ---- the plan's arithmetic, for tests -------------------------------------------
-
-def _floor_shift(v: int, half: int, shift: int, k: int | None, trace: dict[str, int] | None, name: str) -> int:
-    if shift == 0:
-        return v
-    biased = v + half + (1 << k)
-    if biased < 0:
-        raise AssertionError(f"{name}: the offset 2^{k} does not make {v} non-negative")
-    _see(trace, f"{name}+bias", biased)
-    return (biased >> shift) - (1 << (k - shift))
-
-
-def _see(trace: dict[str, int] | None, name: str, value: int) -> None:
-    if trace is not None:
-        trace[name] = max(trace.get(name, 0), abs(value))
-
-
-def evaluate(pl: StepPlan, d: "FixedPointDesign", s: Any, x: list[int], omega: list[int], v_ref: int,
-             trace: dict[str, int] | None = None) -> list[int]:
-    """One step with the plan's arithmetic (its order, its biased shifts); updates ``s`` like bittrue.step.
-
-    Parameters
-    ----------
-    pl : StepPlan
-    d : FixedPointDesign
-    s : designer.bittrue.ControllerState
-    x, omega, v_ref : raw inputs, as :func:`designer.bittrue.step`
-    trace : dict, optional
-        Receives the largest magnitude seen of each plan quantity, under the
-        plan's names.
-
-    Returns
-    -------
-    list of 3 int
-        The raw torques.
-    """
-    p = d.pid
-    ws = pl.signal_bits
-    lo, hi = -(1 << (ws - 1)), (1 << (ws - 1)) - 1
-    x = [min(hi, max(lo, v)) for v in x]
-    omega = [min(hi, max(lo, v)) for v in omega]
-    v_ref = min(hi, max(lo, v_ref))
-    if not s.primed:
-        for i, w in enumerate(s.wheels):
-            w.omega_prev, w.v_ref_prev = omega[i], v_ref
-        s.primed = True
-    pv_v, iv_v = p["pv"] * v_ref, p["iv"] * v_ref
-    _see(trace, "pv*v_ref", pv_v)
-    _see(trace, "iv*v_ref", iv_v)
-    taus = []
-    parts: dict[int, tuple[int, int]] = {}  # base wheel -> (same, opposite) column sums
-    bases = {v["from"]: v for v in pl.mirrors.values()}
-    for i, w in enumerate(s.wheels):
-        if i in pl.mirrors:
-            same, opp = parts[pl.mirrors[i]["from"]]
-            lqr = same - opp
-            _see(trace, f"w{i}.L", lqr)
-        else:
-            split = i in bases
-            sums = {"same": 0, "opposite": 0}
-            lqr = 0
-            for j in range(4):
-                if d.lqr[i][j]:
-                    term = d.lqr[i][j] * x[j]
-                    _see(trace, f"w{i}.G{i}{j}*{STATE_INPUTS[j]}", term)
-                    if split:
-                        group = "same" if j in bases[i]["same"] else "opposite"
-                        sums[group] += term
-                        _see(trace, f"w{i}.L.{group}", sums[group])
-                    lqr += term
-                    if not split:
-                        _see(trace, f"w{i}.L", lqr)
-            if split:
-                lqr = sums["same"] + sums["opposite"]
-                _see(trace, f"w{i}.L", lqr)
-                parts[i] = (sums["same"], sums["opposite"])
-        pw_w = p["pw"] * omega[i]
-        _see(trace, "pw*omega", pw_w)
-        prop = pv_v - pw_w
-        _see(trace, "P", pv_v)
-        _see(trace, "P", prop)
-        iw_w = p["iw"] * omega[i]
-        _see(trace, "iw*omega", iw_w)
-        inc = iv_v - iw_w
-        _see(trace, "inc", iv_v)
-        _see(trace, "inc", inc)
-        if "inc" in pl.quantities and not w.sat_prev * inc > 0:
-            _see(trace, "I+inc", w.integ + inc)
-            w.integ = saturate(w.integ + inc, p["i_limit"])
-        dvr = p["dv"] * (v_ref - w.v_ref_prev)
-        dwo = p["dw"] * (omega[i] - w.omega_prev)
-        _see(trace, "dv*dv_ref", dvr)
-        _see(trace, "dw*domega", dwo)
-        drive = dvr - dwo
-        _see(trace, "drive", dvr)
-        _see(trace, "drive", drive)
-        a_d = p["a"] * w.deriv
-        _see(trace, "A*D", a_d)
-        if pl.a_frac_bits > 0 and p["a"]:
-            decay = _floor_shift(a_d, pl.half_a, pl.a_frac_bits, pl.decay_offset_log2, trace, "A*D")
-        elif pl.a_frac_bits > 0:
-            decay = 0
-        else:
-            decay = a_d
-        _see(trace, "decay", decay)
-        d_new = decay + drive
-        _see(trace, "decay+drive", d_new)
-        w.deriv = saturate(d_new, p["d_limit"]) if pl.clamps["derivative"]["acts"] else d_new
-        acc = w.integ + w.deriv
-        _see(trace, f"w{i}.I+D", acc)
-        if "P" in pl.order:
-            acc += prop
-            _see(trace, f"w{i}.I+D+P", acc)
-        acc += lqr
-        _see(trace, f"w{i}.total", acc)
-        out = _floor_shift(acc, pl.half_out, pl.out_shift, pl.out_offset_log2, trace, f"w{i}.total")
-        _see(trace, f"w{i}.out", out)
-        tl = p["tau_limit"]
-        w.sat_prev = 1 if out > tl else -1 if out < -tl else 0
-        taus.append(saturate(out, tl))
-        w.omega_prev, w.v_ref_prev = omega[i], v_ref
-    return taus
+    top = max(out_bounds)
+    return out_k, {"acts": top > tl, "why": (f"|out| <= {top} > tau_limit {tl}: kept" if top > tl else
+                                             f"|out| <= {top} <= tau_limit {tl}: never saturates")}

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 # A scenario of our own (not one of the paper's): a gentler tilt at a slower set-point. The same keys as a
-# scenario TOML file (`pipebot scenarios`, hil/robot/scenario.py).
+# scenario TOML file (`pipebot scenarios`, hil/contract/scenario_schema.py).
 GENTLE = {
     "name": "gentle-tilt",
     "duration_s": 1.0,

@@ -3,15 +3,22 @@
 #   make BUILD=../build/pipebot    host program and SIL library (what `pipebot build` runs)
 #   make CC=clang CFLAGS="..."     any compiler; CFLAGS replaces the defaults
 #   make CTRL=generic              the application calls the generic step
-#   make batch PLANT=DIR           the batched engine's library (see "batch" below)
+#   make batch BATCH_DIR=../hil/batch/c PLANT=DIR
+#                                  the batched engine's library (see "batch" below)
 #
 # Inputs: this folder and $(GEN) (what `pipebot generate` wrote). Outputs go
 # to $(OUT) only; nothing is written into the source tree.
 #
+# Folders: core/ (the control step and the supervisor; it includes neither
+# codec/ nor ports/ nor the generated pb_messages.h), codec/ (serial framing:
+# COBS, CRC-16), app/ (the application: joins the core and the generated
+# codec), ports/ (one per target: host, SIL library, Cortex-M), fuzz/ (the
+# libFuzzer harnesses).
+#
 # The control step: every build compiles both the generic pb_ctrl_step_q
 # (core/pb_control.c, coefficients read at run time) and the step specialised
 # to the design, pb_ctrl_step_design_q ($(GEN)/pb_ctrl_step_design.c). The
-# application (core/pb_app.c) calls PB_CTRL_STEP, the specialised step by
+# application (app/pb_app_period.c) calls PB_CTRL_STEP, the specialised step by
 # default; CTRL=generic adds -DPB_CTRL_GENERIC, which makes it the generic one
 # (the default output folders then end in -generic, so the two never share
 # stale objects). The Cortex-M images count the instructions of whichever is
@@ -41,53 +48,67 @@ WARN := -std=c11 -Wall -Wextra -Wpedantic -Wconversion -Wshadow -Werror
 CFLAGS ?= $(WARN) -O2
 # The SIL library is position independent; the flags above still apply.
 PIC := -fPIC
-CPPFLAGS += -Icore -Icodec -I$(GEN) $(CTRL_DEFS)
+CPPFLAGS += -Icore -Icodec -Iapp -I$(GEN) $(CTRL_DEFS)
 POSIX_DEFS := -D_POSIX_C_SOURCE=200809L -D_DEFAULT_SOURCE
 
-CORE := core/pb_control.c core/pb_supervisor.c core/pb_app.c $(GEN)/pb_ctrl_step_design.c
+CORE := core/pb_control.c core/pb_supervisor.c $(GEN)/pb_ctrl_step_design.c
+APP := app/pb_app.c app/pb_app_period.c
 CODEC := codec/pb_crc16.c codec/pb_cobs.c codec/pb_serial_frame.c $(GEN)/pb_messages.c
 HOST := $(wildcard ports/posix/*.c)
 SIL := ports/sil/pb_sil.c
 
-HEADERS := $(wildcard core/*.h codec/*.h ports/posix/*.h ports/sil/*.h) $(GEN)/pb_design.h $(GEN)/pb_messages.h
+HEADERS := $(wildcard core/*.h codec/*.h app/*.h ports/posix/*.h ports/sil/*.h) $(GEN)/pb_design.h $(GEN)/pb_messages.h
 
 .PHONY: all host sil clean
 all: host sil
 host: $(OUT)/pipebot-fw
 sil: $(OUT)/libpipebot_sil.so
 
-$(OUT)/pipebot-fw: $(CORE) $(CODEC) $(HOST) $(HEADERS)
+$(OUT)/pipebot-fw: $(CORE) $(APP) $(CODEC) $(HOST) $(HEADERS)
 	@mkdir -p $(OUT)
-	$(CC) $(CPPFLAGS) $(POSIX_DEFS) $(CFLAGS) -Iports/posix -o $@ $(CORE) $(CODEC) $(HOST)
+	$(CC) $(CPPFLAGS) $(POSIX_DEFS) $(CFLAGS) -Iports/posix -o $@ $(CORE) $(APP) $(CODEC) $(HOST)
 
-$(OUT)/libpipebot_sil.so: $(CORE) $(CODEC) $(SIL) $(HEADERS)
+$(OUT)/libpipebot_sil.so: $(CORE) $(APP) $(CODEC) $(SIL) $(HEADERS)
 	@mkdir -p $(OUT)
-	$(CC) $(CPPFLAGS) $(CFLAGS) $(PIC) -shared -Iports/sil -o $@ $(CORE) $(CODEC) $(SIL)
+	$(CC) $(CPPFLAGS) $(CFLAGS) $(PIC) -shared -Iports/sil -o $@ $(CORE) $(APP) $(CODEC) $(SIL)
 
 # ---- batch: N robots and N firmware instances in one C loop (hil/batch) -------
 #
-#   make batch PLANT=DIR PLANT_CFLAGS="..."  -> $(OUT)/libpipebot_batch.so
+#   make batch BATCH_DIR=DIR PLANT=DIR PLANT_CFLAGS="..."  -> $(OUT)/libpipebot_batch.so
 #
-# The SIL library's sources plus ports/sil/pb_sil_batch.c and the plant model
-# DIR/pb_plant_model.c (generated from designer/model.py by
-# hil/robot/plant_c.py write_plant_source; designer/firmware_build.py
-# build_batch_library passes its CFLAGS_PLANT as PLANT_CFLAGS). The plant is
-# compiled apart with exactly those flags; the batch loop does float
-# arithmetic too (the sensors' quantization), so it always gets
-# -ffp-contract=off -fno-fast-math: no fused multiply-add, no reassociation.
+# The harness's library, built from this folder's SIL sources: the SIL
+# library's sources plus the batch loop, BATCH_DIR/*.c (the harness's C,
+# which lives beside it in hil/batch/c: from this folder ../hil/batch/c, in a
+# checkout and in an install alike; nothing here includes it), and the plant
+# model PLANT/pb_plant_model.c (generated from designer/model.py by
+# hil/robot/plant_c.py write_plant_source). hil/batch/build.py
+# build_batch_library passes BATCH_DIR, PLANT and its CFLAGS_PLANT as
+# PLANT_CFLAGS. The plant is compiled apart with exactly those flags; the
+# batch loop does float arithmetic too (the sensors' quantization), so it
+# always gets -ffp-contract=off -fno-fast-math: no fused multiply-add, no
+# reassociation. -Wl,-Bsymbolic binds the library's calls to its own
+# functions inside it (direct calls, no PLT hop per message and per step):
+# measured, the loop split over files is then as fast as it was in one.
 PLANT ?= $(BUILD)/batch-plant
 PLANT_CFLAGS ?= -std=c99 -O2 -ffp-contract=off -fno-fast-math
-BATCH := ports/sil/pb_sil_batch.c
+BATCH_DIR ?=
+BATCH := $(if $(BATCH_DIR),$(sort $(wildcard $(BATCH_DIR)/*.c)))
+BATCH_HEADERS := $(if $(BATCH_DIR),$(wildcard $(BATCH_DIR)/*.h))
 BATCH_FP := -ffp-contract=off -fno-fast-math
+ifneq ($(filter batch %/libpipebot_batch.so,$(MAKECMDGOALS)),)
+ifeq ($(BATCH),)
+$(error make batch: BATCH_DIR=$(BATCH_DIR) holds no C; pass the batch loop's folder, from here BATCH_DIR=../hil/batch/c)
+endif
+endif
 
 $(OUT)/batch-obj/pb_plant_model.o: $(PLANT)/pb_plant_model.c $(PLANT)/pb_plant_model.h
 	@mkdir -p $(@D)
 	$(CC) $(PLANT_CFLAGS) $(PIC) -c -o $@ $<
 
-$(OUT)/libpipebot_batch.so: $(CORE) $(CODEC) $(SIL) $(BATCH) $(HEADERS) $(PLANT)/pb_plant_model.h \
-		$(OUT)/batch-obj/pb_plant_model.o
-	$(CC) $(CPPFLAGS) $(CFLAGS) $(BATCH_FP) $(PIC) -shared -Iports/sil -I$(PLANT) -o $@ \
-		$(CORE) $(CODEC) $(SIL) $(BATCH) $(OUT)/batch-obj/pb_plant_model.o -lm
+$(OUT)/libpipebot_batch.so: $(CORE) $(APP) $(CODEC) $(SIL) $(BATCH) $(HEADERS) $(BATCH_HEADERS) \
+		$(PLANT)/pb_plant_model.h $(OUT)/batch-obj/pb_plant_model.o
+	$(CC) $(CPPFLAGS) $(CFLAGS) $(BATCH_FP) $(PIC) -shared -Wl,-Bsymbolic -Iports/sil -I$(BATCH_DIR) -I$(PLANT) -o $@ \
+		$(CORE) $(APP) $(CODEC) $(SIL) $(BATCH) $(OUT)/batch-obj/pb_plant_model.o -lm
 
 .PHONY: batch
 batch: $(OUT)/libpipebot_batch.so
@@ -121,10 +142,10 @@ CM_LD := ports/cortex-m/pb_cm.ld
 CM_LDFLAGS := -nostdlib -T $(CM_LD) -Wl,--gc-sections -Wl,--wrap=$(CTRL_STEP) -Wl,--no-warn-rwx-segments
 CM_LIBS := -lc_nano -lgcc
 CM_PORT := $(wildcard ports/cortex-m/*.c)
-CM_SRC := $(filter-out $(GEN)/%,$(CORE)) codec/pb_crc16.c codec/pb_cobs.c codec/pb_serial_frame.c $(CM_PORT)
+CM_SRC := $(filter-out $(GEN)/%,$(CORE)) $(APP) codec/pb_crc16.c codec/pb_cobs.c codec/pb_serial_frame.c $(CM_PORT)
 CM_GEN := pb_messages pb_ctrl_step_design
-CM_HEADERS := $(wildcard core/*.h codec/*.h ports/cortex-m/*.h) $(GEN)/pb_design.h $(GEN)/pb_messages.h
-CM_CPPFLAGS := -Icore -Icodec -I$(GEN) -Iports/cortex-m $(CTRL_DEFS)
+CM_HEADERS := $(wildcard core/*.h codec/*.h app/*.h ports/cortex-m/*.h) $(GEN)/pb_design.h $(GEN)/pb_messages.h
+CM_CPPFLAGS := -Icore -Icodec -Iapp -I$(GEN) -Iports/cortex-m $(CTRL_DEFS)
 
 ifeq ($(origin OUT),file)
 CM_OUT_cortex-m3 := $(BUILD)/fw-cortex-m3$(CTRL_SUFFIX)
@@ -235,7 +256,7 @@ cortex-m-ldflags:
 #   make fuzz BUILD=../build/pipebot  -> $(FUZZ_OUT)/fuzz_HARNESS, one per harness:
 #     deframer    the serial deframer, any stream in any chunks (codec/)
 #     app         the generated decoders and the application, state kept
-#                 across the messages of one input (core/, $(GEN)/pb_messages.c)
+#                 across the messages of one input (app/, core/, $(GEN)/pb_messages.c)
 #     socketcand  the socketcand client's parser (ports/posix/pb_socketcand_proto.c)
 #     serial_app  structure-aware: valid frames (COBS + CRC) around mutated
 #                 payloads, through the deframer into the application
@@ -247,7 +268,8 @@ cortex-m-ldflags:
 # -DPB_FUZZ_PLANT=N). Run one with a fresh folder first, so that what it
 # finds is not written into the committed seeds:
 #   $(FUZZ_OUT)/fuzz_app -max_total_time=60 /tmp/new fuzz/corpus/app
-# firmware/fuzz/make_corpus.py writes the seeds (fuzz/corpus/HARNESS/).
+# tests/fuzz_corpus.py writes the seeds (fuzz/corpus/HARNESS/; tests/test_fuzz_c.py
+# checks that the committed ones are what it writes).
 
 FUZZ_CC ?= clang
 FUZZ_OUT ?= $(BUILD)/fuzz
@@ -256,14 +278,14 @@ FUZZ_SAN := -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all
 FUZZ_DEFS ?=
 FUZZ_HARNESSES := deframer app socketcand serial_app
 FUZZ_CODEC := codec/pb_crc16.c codec/pb_cobs.c codec/pb_serial_frame.c
-FUZZ_APP := core/pb_control.c core/pb_supervisor.c core/pb_app.c $(GEN)/pb_ctrl_step_design.c $(GEN)/pb_messages.c
+FUZZ_APP := core/pb_control.c core/pb_supervisor.c $(APP) $(GEN)/pb_ctrl_step_design.c $(GEN)/pb_messages.c
 FUZZ_SRC_deframer := fuzz/fuzz_deframer.c $(FUZZ_CODEC)
 FUZZ_SRC_app := fuzz/fuzz_app.c $(FUZZ_APP)
 FUZZ_SRC_socketcand := fuzz/fuzz_socketcand.c ports/posix/pb_socketcand_proto.c
 FUZZ_SRC_serial_app := fuzz/fuzz_serial_app.c $(FUZZ_CODEC) $(FUZZ_APP)
-FUZZ_HEADERS := $(wildcard fuzz/*.h core/*.h codec/*.h ports/posix/pb_socketcand_proto.h) \
+FUZZ_HEADERS := $(wildcard fuzz/*.h core/*.h codec/*.h app/*.h ports/posix/pb_socketcand_proto.h) \
 	$(GEN)/pb_design.h $(GEN)/pb_messages.h
-FUZZ_CPPFLAGS := -Ifuzz -Icore -Icodec -Iports/posix -I$(GEN) $(CTRL_DEFS) $(FUZZ_DEFS)
+FUZZ_CPPFLAGS := -Ifuzz -Icore -Icodec -Iapp -Iports/posix -I$(GEN) $(CTRL_DEFS) $(FUZZ_DEFS)
 
 # $(1): a harness name
 define FUZZ_TARGET

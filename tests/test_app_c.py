@@ -3,8 +3,9 @@
 The C program is built against the paper design generated into a temporary
 folder, under gcc and clang, plain and with ASan/UBSan, and must report every
 test passed; a few deliberate mutations of the sources must make it fail (so
-its checks bite). The core files must stay portable and stateless, and
-cppcheck must find nothing in firmware/core and firmware/ports/posix.
+its checks bite). The application (firmware/app) and the supervisor must stay
+portable and stateless, and cppcheck must find nothing in firmware/core,
+firmware/app and firmware/ports/posix.
 """
 from __future__ import annotations
 
@@ -21,9 +22,10 @@ from pipebot.designer.codegen import generate
 from pipebot.designer.design import make_design
 
 CORE = ctools.REPO / "firmware" / "core"
+APP = ctools.REPO / "firmware" / "app"
 POSIX = ctools.REPO / "firmware" / "ports" / "posix"
 PROGRAM = ctools.TESTS_C / "test_app.c"
-APP_SOURCES = [CORE / "pb_app.c", CORE / "pb_supervisor.c", CORE / "pb_control.c"]
+APP_SOURCES = [APP / "pb_app.c", APP / "pb_app_period.c", CORE / "pb_supervisor.c", CORE / "pb_control.c"]
 PORTABLE_INCLUDES = {"stdint.h", "stddef.h", "stdbool.h", "string.h"}
 SUMMARY = re.compile(r"^(\d+) passed, (\d+) failed$")
 
@@ -44,10 +46,10 @@ def cc(request) -> str:
 
 
 def _build(gen: Path, out: Path, cc: str, sources=None, extra=()) -> Path:
-    # pb_app.c calls PB_CTRL_STEP, the step specialised to the design (generated beside pb_messages.c)
+    # pb_app_period.c calls PB_CTRL_STEP, the step specialised to the design (generated beside pb_messages.c)
     generated = [gen / "pb_messages.c", gen / "pb_ctrl_step_design.c"]
     return ctools.compile_c([PROGRAM, *(sources or APP_SOURCES), *generated], out, cc=cc,
-                            include_dirs=(CORE, gen, ctools.TESTS_C), extra_flags=extra)
+                            include_dirs=(APP, CORE, gen, ctools.TESTS_C), extra_flags=extra)
 
 
 def _expected_count() -> int:
@@ -102,9 +104,9 @@ def test_app_unit_tests_pass_under_asan_and_ubsan(cc, gen, tmp_path):
 MUTATIONS = [
     ("pb_supervisor.c", "S->imu_stale > S->watchdog", "S->imu_stale >= S->watchdog",
      {"watchdog_goes_safe_after_n_periods_without_imu_and_back"}),
-    ("pb_app.c", "    send_torque(S, k, out);\n}", "}",
+    ("pb_app_period.c", "    send_torque(S, k, out);\n}", "}",
      {"torque_is_last_in_the_outbox", "torque_zero_until_run"}),
-    ("pb_app.c", "        send_sequence(S, out);\n    }\n    send_torque(S, k, out);",
+    ("pb_app_period.c", "        send_sequence(S, out);\n    }\n    send_torque(S, k, out);",
      "        send_sequence(S, out);\n    }\n    send_torque(S, k, out);\n    send_counters(S, out);",
      {"torque_is_last_in_the_outbox"}),
     ("pb_app.c", "    if (!have) {", "    if (true) {", {"step_gap_counts_seq_gaps"}),
@@ -112,7 +114,8 @@ MUTATIONS = [
      {"duplicated_wheels_is_dropped_and_counted", "repeated_or_older_sync_runs_no_period"}),
     ("pb_app.c", "    if (d >= STAMP_HALF_WINDOW) {", "    if (false) {",
      {"step_gap_counts_seq_gaps", "repeated_or_older_sync_runs_no_period"}),
-    ("pb_app.c", "    period(S, (uint16_t)m.step, gap, out);", "    period(S, (uint16_t)m.step, 0u, out);",
+    ("pb_app.c", "    pb_app_period(S, (uint16_t)m.step, gap, out);",
+     "    pb_app_period(S, (uint16_t)m.step, 0u, out);",
      {"missed_syncs_count_as_periods_without_data"}),
     ("pb_app.c", "    if (S->mode != (uint8_t)PB_RUN_LOCKSTEP) {", "    if (false) {",
      {"realtime_ticks_run_periods_and_watch_the_wheels"}),
@@ -124,15 +127,15 @@ MUTATIONS = [
     ("pb_app.c", "    return raw > PB_ANGLE_RAW_LIMIT || raw < -PB_ANGLE_RAW_LIMIT;",
      "    return raw >= PB_ANGLE_RAW_LIMIT || raw < -PB_ANGLE_RAW_LIMIT;",
      {"out_of_range_imu_faults_until_reset"}),
-    ("pb_app.c", "        pb_ctrl_reset_q(&S->ctrl);\n", "",
+    ("pb_app_period.c", "        pb_ctrl_reset_q(&S->ctrl);\n", "",
      {"watchdog_goes_safe_after_n_periods_without_imu_and_back"}),
-    ("pb_app.c", "    st.design_hash = PB_DESIGN_HASH32;", "    st.design_hash = 0u;",
+    ("pb_app_period.c", "    st.design_hash = PB_DESIGN_HASH32;", "    st.design_hash = 0u;",
      {"status_answers_setpoint_with_design_hash"}),
     ("pb_supervisor.c", "    if (S == NULL || (S->state != (uint8_t)PB_SUP_SAFE && S->state != (uint8_t)PB_SUP_FAULT)) {",
      "    if (S == NULL) {", {"reset_in_run_only_sets_the_setpoint"}),
     ("pb_supervisor.c", "if (in->imu_seen && in->setpoint_seen && ", "if (in->imu_seen && ",
      {"init_to_run_needs_imu_and_setpoint"}),
-    ("pb_app.c", "        memset(S->tau, 0, sizeof S->tau);\n", "",
+    ("pb_app_period.c", "        memset(S->tau, 0, sizeof S->tau);\n", "",
      {"safe_zeroes_torque_and_says_why", "out_of_range_imu_faults_until_reset"}),
     ("pb_app.c", "        if (pb_sup_out_of_range(&S->sup)) {", "        if (false) {",
      {"out_of_range_imu_faults_until_reset"}),
@@ -146,7 +149,8 @@ MUTATIONS = [
 @pytest.mark.parametrize("file, old, new, caught", MUTATIONS, ids=[f"{m[0]}:{sorted(m[3])[0]}" for m in MUTATIONS])
 def test_a_mutated_source_fails_the_tests_that_guard_it(gen, tmp_path, file, old, new, caught):
     cc = (ctools.available_compilers() or pytest.skip("no C compiler"))[0]
-    text = (CORE / file).read_text()
+    (path,) = [s for s in APP_SOURCES if s.name == file]
+    text = path.read_text()
     assert text.count(old) == 1, f"mutation site not found once in {file}: {old!r}"
     mutated = tmp_path / file
     mutated.write_text(text.replace(old, new))
@@ -161,7 +165,7 @@ def test_a_mutated_source_fails_the_tests_that_guard_it(gen, tmp_path, file, old
 def test_the_core_is_portable_integer_only_and_stateless(gen, tmp_path):
     """Only freestanding headers (and the project's own), no float/double, no writable data,
     and no external calls but the controller, the codec and <string.h>."""
-    for path in [*CORE.glob("pb_app.*"), *CORE.glob("pb_supervisor.*")]:
+    for path in [*APP.glob("pb_app*.[ch]"), *CORE.glob("pb_supervisor.*")]:
         text = path.read_text()
         system = set(re.findall(r'^\s*#\s*include\s*<([^>]+)>', text, re.M))
         assert system <= PORTABLE_INCLUDES, f"{path.name} includes {system - PORTABLE_INCLUDES}"
@@ -171,23 +175,23 @@ def test_the_core_is_portable_integer_only_and_stateless(gen, tmp_path):
     if nm is None:
         pytest.skip("nm (binutils) is not installed")
     cc = (ctools.available_compilers() or pytest.skip("no C compiler"))[0]
-    for src in (CORE / "pb_app.c", CORE / "pb_supervisor.c"):
-        obj = ctools.compile_c([src], tmp_path / f"{src.stem}.o", cc=cc, include_dirs=(CORE, gen),
+    for src in (APP / "pb_app.c", APP / "pb_app_period.c", CORE / "pb_supervisor.c"):
+        obj = ctools.compile_c([src], tmp_path / f"{src.stem}.o", cc=cc, include_dirs=(APP, CORE, gen),
                                extra_flags=("-c",))
         syms = subprocess.run([nm, str(obj)], capture_output=True, text=True, timeout=30, check=True).stdout
         kinds = {line.split()[-2] for line in syms.splitlines()}
         assert not kinds & set("bBdDcCgGsS"), syms
         undefined = {line.split()[-1] for line in syms.splitlines() if line.split()[-2] == "U"}
-        assert all(u.startswith(("pb_ctrl_", "pb_msg_", "pb_sup_")) or u in {"memset", "memcpy"}
+        assert all(u.startswith(("pb_ctrl_", "pb_msg_", "pb_sup_", "pb_app_")) or u in {"memset", "memcpy"}
                    for u in undefined), undefined
 
 
 def test_each_header_compiles_on_its_own(cc, gen, tmp_path):
-    for header in [CORE / "pb_app.h", CORE / "pb_supervisor.h", *sorted(POSIX.glob("*.h"))]:
+    for header in [*sorted(APP.glob("*.h")), CORE / "pb_supervisor.h", *sorted(POSIX.glob("*.h"))]:
         tu = tmp_path / f"only_{header.stem}.c"
         tu.write_text(f'#include "{header.name}"\n#include "{header.name}"\ntypedef int pb_not_empty;\n')
         ctools.compile_c([tu], tmp_path / f"only_{header.stem}.o", cc=cc,
-                         include_dirs=(CORE, ctools.FIRMWARE_CODEC, POSIX, gen),
+                         include_dirs=(APP, CORE, ctools.FIRMWARE_CODEC, POSIX, gen),
                          extra_flags=("-c", "-D_POSIX_C_SOURCE=200809L", "-D_DEFAULT_SOURCE"))
 
 
@@ -195,8 +199,8 @@ def test_cppcheck_reports_nothing(gen):
     if shutil.which("cppcheck") is None:
         pytest.skip("cppcheck is not installed; apt-get install cppcheck to run this check")
     cmd = ["cppcheck", "--enable=warning,style,performance,portability", "--error-exitcode=1",
-           "--inline-suppr", "--quiet", "-I", "firmware/core", "-I", "firmware/codec", "-I", str(gen),
-           "firmware/core", "firmware/ports/posix"]
+           "--inline-suppr", "--quiet", "-I", "firmware/core", "-I", "firmware/codec", "-I", "firmware/app",
+           "-I", str(gen), "firmware/core", "firmware/app", "firmware/ports/posix"]
     proc = subprocess.run(cmd, cwd=ctools.REPO, capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert proc.stderr.strip() == "", proc.stderr

@@ -19,7 +19,9 @@ from pipebot.common.errors import UserError
 from pipebot.designer.firmware_build import build_firmware
 from pipebot.designer.wire import STATES
 from pipebot.hil.batch import clib
-from pipebot.hil.batch.engine import RAW_NAMES, BatchEngine, frame_messages, raw_limits, run_batch
+from pipebot.hil.batch.batch_run import RAW_NAMES, raw_limits
+from pipebot.hil.batch.captured_frames import frame_messages
+from pipebot.hil.batch.engine import BatchEngine, run_batch
 from pipebot.hil.batch.inputs import first_step_at, setpoint_segments, v_ref_column
 from pipebot.hil.links.sil_library import SilApp, load_library
 from pipebot.hil.links.sil_link import SilLink

@@ -62,20 +62,23 @@ def test_unknown_compiler_is_one_line(tmp_path, capsys):
 
 
 def test_cppcheck_reports_nothing_over_the_whole_firmware(paper_design, tmp_path):
+    """The firmware, the generated code, and the harness's C built on them (the batch loop, hil/batch/c)."""
     if shutil.which("cppcheck") is None:
         pytest.skip("cppcheck is not installed; apt-get install cppcheck")
     gen = build_firmware(paper_design.doc, tmp_path, "gcc", targets=()).generated
     fw = ctools.REPO / "firmware"
+    batch = ctools.REPO / "hil" / "batch" / "c"
     result = subprocess.run(
         ["cppcheck", "--enable=warning,style,performance,portability", "--error-exitcode=1", "--inline-suppr",
-         "--quiet", "-D__linux__", f"-I{fw / 'core'}", f"-I{fw / 'codec'}", f"-I{gen}", str(fw), str(gen)],
+         "--quiet", "-D__linux__", f"-I{fw / 'core'}", f"-I{fw / 'codec'}", f"-I{fw / 'app'}", f"-I{gen}",
+         f"-I{batch}", str(fw), str(gen), str(batch)],
         capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert result.stderr.strip() == ""
 
 
 def test_core_and_codec_have_no_floating_point():
-    for folder in ("core", "codec"):
+    for folder in ("core", "codec", "app"):
         for path in (ctools.REPO / "firmware" / folder).glob("*.[ch]"):
             code = "\n".join(line.split("//")[0] for line in path.read_text().splitlines())
             for word in ("float ", "double ", "float)", "double)"):

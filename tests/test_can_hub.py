@@ -23,8 +23,8 @@ from pathlib import Path
 import can
 import pytest
 
-from pipebot.hil.links import can_hub
-from pipebot.hil.links.can_hub import CanHub
+from pipebot.hil.links.can_hub import hub_options, serve
+from pipebot.hil.links.can_hub.server import CanHub
 
 HOST = "127.0.0.1"
 FRAME_RE = re.compile(r"< frame ([0-9A-F]{3}|[0-9A-F]{8}) (\d+)\.(\d{6}) ((?:[0-9A-F]{2})*) >")
@@ -412,6 +412,7 @@ def test_clients_that_vanish_do_not_break_the_hub(hub, open_bus, raw_client):
     assert hub.stats().clients_total == 7
 
 
+@pytest.mark.alone
 def test_a_client_that_does_not_read_loses_frames_and_slows_nobody():
     """A stalled receiver is dropped frames (counted), like a full socket receive queue."""
     with CanHub(HOST, 0, out_limit=8192) as hub:
@@ -443,6 +444,7 @@ def test_a_client_that_does_not_read_loses_frames_and_slows_nobody():
             c.close()
 
 
+@pytest.mark.alone
 def test_stop_closes_every_client_within_its_bound():
     hub = CanHub(HOST, 0)
     hub.start()
@@ -491,6 +493,7 @@ def _tcp_queues(local: tuple[str, int], remote: tuple[str, int]) -> tuple[int, i
     return None
 
 
+@pytest.mark.alone
 def test_python_can_logger_records_the_traffic_to_a_candump_log(hub, open_bus, tmp_path):
     log_file = tmp_path / "traffic.log"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -602,7 +605,7 @@ def test_cli_port_in_use_is_one_line_and_exit_2():
 def test_main_in_process_port_in_use(capsys):
     with socket.create_server((HOST, 0)) as taken:
         port = taken.getsockname()[1]
-        assert can_hub.main(["--port", str(port)]) == 2
+        assert serve.main(["--port", str(port)]) == 2
     out, err = capsys.readouterr()
     assert out == "" and err.count("\n") == 1 and "cannot listen" in err
 
@@ -611,7 +614,7 @@ def test_add_arguments_defines_host_and_port(capsys):
     import argparse
 
     parser = argparse.ArgumentParser()
-    can_hub.add_arguments(parser)
+    hub_options.add_arguments(parser)
     args = parser.parse_args(["--port", "0"])
     assert (args.host, args.port) == ("127.0.0.1", 0)
     with pytest.raises(SystemExit):
@@ -621,6 +624,7 @@ def test_add_arguments_defines_host_and_port(capsys):
 # ---- latency (a sanity figure, not a benchmark) ---------------------------------
 
 @pytest.mark.parametrize("tcp_tune", [False, True])
+@pytest.mark.alone
 def test_round_trip_latency_through_the_hub(hub, open_bus, tcp_tune):
     a, b = open_bus(tcp_tune=tcp_tune), open_bus(tcp_tune=tcp_tune)
     assert hub.wait_for_listeners("vcan0", 2)

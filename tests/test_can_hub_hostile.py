@@ -32,9 +32,10 @@ import can
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from pipebot.hil.links.can_hub import MAX_COMMAND, CanHub
+from pipebot.hil.links.can_hub.element_reader import MAX_COMMAND
+from pipebot.hil.links.can_hub.server import CanHub
 from pipebot.hil.links.can_link import CanLink
-from pipebot.hil.links.link import LinkError
+from pipebot.hil.contract.run_errors import LinkError
 
 HOST = "127.0.0.1"
 FRAME_RE = re.compile(rb"< frame 321 \d+\.\d{6} ([0-9A-F]{8}) >")
@@ -177,6 +178,7 @@ SEQUENCES = [
 
 
 @pytest.mark.parametrize("sequence", SEQUENCES)
+@pytest.mark.alone
 def test_rawmode_twice_within_the_grace_costs_nothing_and_the_hub_serves_on(hub, sequence):
     s = socket.create_connection((HOST, hub.port), timeout=2.0)
     for part in sequence:
@@ -243,6 +245,7 @@ def test_any_handshake_order_costs_at_most_that_client(hub, actions):
     ("binary", BINARY, b"", None),
     ("brackets", BRACKETS, b"< open vcan0 >", "too many errors"),
 ])
+@pytest.mark.alone
 def test_junk_costs_its_sender_the_connection_and_delays_the_others_by_a_bound(hub, kind, junk,
                                                                                hello, reason):
     with Attacker(hub.port, _sender(junk), hello, count=2) as attacker:
@@ -262,6 +265,7 @@ def test_junk_costs_its_sender_the_connection_and_delays_the_others_by_a_bound(h
 
 # ---- 3. idle connections -------------------------------------------------------
 
+@pytest.mark.alone
 def test_hundreds_of_idle_connections_lock_nobody_out_and_are_closed_within_the_timeout():
     """The 64-client cap evicts the oldest connection still before ``open``; idle ones time out."""
     with CanHub(HOST, 0, handshake_timeout=1.0) as hub:
@@ -307,6 +311,7 @@ def test_past_the_cap_the_newest_unopened_connection_evicts_the_oldest():
 
 # ---- 4. a client that never reads ------------------------------------------------
 
+@pytest.mark.alone
 def test_a_client_that_never_reads_loses_the_newest_frames_counted_and_memory_stays_bounded():
     out_limit = 1 << 16
     with CanHub(HOST, 0, out_limit=out_limit) as hub:
@@ -363,6 +368,7 @@ def _rss_kib(pid: int) -> tuple[int, int]:
 
 
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc to read the hub's RSS")
+@pytest.mark.alone
 def test_the_hub_process_stays_within_its_memory_bound_under_every_attack_at_once():
     hub = subprocess.Popen([sys.executable, "-m", "pipebot.hil.links.can_hub", "--port", "0"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -440,6 +446,7 @@ def test_a_broken_hub_connection_is_one_line_for_the_harness():
     assert str(send_error.value).startswith("CAN send failed: ")
 
 
+@pytest.mark.alone
 def test_an_internal_error_serving_one_client_costs_that_client_only(hub, monkeypatch):
     """A bug in serving one client (injected: a command that raises) closes it, not the bus."""
     from pipebot.hil.links.can_hub import client as client_module

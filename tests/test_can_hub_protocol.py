@@ -17,10 +17,10 @@ from hypothesis import given, strategies as st
 
 from pipebot.hil.links.can_hub.bus import Bus
 from pipebot.hil.links.can_hub.client import BCM, NOBUS, RAW, Client
-from pipebot.hil.links.can_hub.protocol import (CLASSIC_LENGTHS, FD_LENGTHS, MAX_COMMAND, OVERLONG, Bcmmode,
-                                        Echo, ElementReader, FdSend, Malformed, Open, Overlong,
-                                        Rawmode, Send, command_tokens, frame_element, id_text,
-                                        parse_command, parse_data, parse_id, timestamp_text)
+from pipebot.hil.links.can_hub.element_reader import MAX_COMMAND, OVERLONG, ElementReader, Overlong
+from pipebot.hil.links.can_hub.protocol import (CLASSIC_LENGTHS, FD_LENGTHS, Bcmmode, Echo, FdSend, Malformed, Open,
+                                                Rawmode, Send, command_tokens, frame_element, id_text,
+                                                parse_command, parse_data, parse_id, timestamp_text)
 
 NS = 1_712_345_678_123_456_789  # a Unix time in ns: 1712345678.123456 once truncated to us
 

@@ -53,7 +53,7 @@ def walk_inputs(n: int, seed: int) -> tuple[list, list, list]:
 @pytest.fixture(scope="module")
 def image(paper_design, tmp_path_factory):
     _need_tools()
-    return _bench().build(paper_design.doc, tmp_path_factory.mktemp("cmsis"), "cortex-m3")
+    return _bench().cl_image.build(paper_design.doc, tmp_path_factory.mktemp("cmsis"), "cortex-m3")
 
 
 @pytest.fixture(scope="module")
@@ -61,15 +61,15 @@ def runs(image, paper_design):
     """(inputs, trace) of the walk from zero, the walk primed, and a stall, on the M3."""
     b = _bench()
     walk = walk_inputs(300, seed=11)
-    stall = b.stall_inputs(paper_design.doc, 600, 0)
+    stall = b.cl_inputs.stall_inputs(paper_design.doc, 600, 0)
 
     def walks():
         with b.qemu_console.QemuConsole(image.elf, "cortex-m3") as q:
             assert q.ready == f"CLB READY core=3 design={paper_design.hash[:8]}", q.ready
             overhead = int(q.ask("N", 5.0).split()[1])
-            out = {"zero": (walk, b.run_inputs(q, *walk, prime=False)),
-                   "primed": (walk, b.run_inputs(q, *walk, prime=True)),
-                   "stall": (stall, b.run_inputs(q, *stall, prime=True))}
+            out = {"zero": (walk, b.cl_run.run_inputs(q, *walk, prime=False)),
+                   "primed": (walk, b.cl_run.run_inputs(q, *walk, prime=True)),
+                   "stall": (stall, b.cl_run.run_inputs(q, *stall, prime=True))}
             dropped = int(q.ask("D", 5.0).split()[1])
         return out, overhead, dropped
 
@@ -83,6 +83,7 @@ def runs(image, paper_design):
         return walks()
 
 
+@pytest.mark.alone
 def test_no_received_byte_found_the_images_ring_full(runs):
     assert runs[2] == 0
 
@@ -93,11 +94,12 @@ def test_the_hosts_window_fits_the_images_rx_ring():
     qc = _bench().qemu_console
     assert qc.RX_RING_BYTES == ring
     assert qc.RX_WINDOW_BYTES < ring
-    steps = qc.max_steps_in_flight(len(b"B 99\n"), _bench().STEP_BYTES)
+    steps = qc.max_steps_in_flight(len(b"B 99\n"), _bench().cl_run.STEP_BYTES)
     assert len(b"B 99\n") + steps * 16 <= qc.RX_WINDOW_BYTES < len(b"B 99\n") + (steps + 1) * 16
 
 
 @pytest.mark.parametrize("name", ["zero", "primed", "stall"])
+@pytest.mark.alone
 def test_pipebot_steps_in_the_image_are_bit_true(runs, paper_design, name):
     (x, w, v), tr = runs[0][name]
     state = bittrue.ControllerState()
@@ -107,6 +109,7 @@ def test_pipebot_steps_in_the_image_are_bit_true(runs, paper_design, name):
 
 
 @pytest.mark.parametrize("name", ["zero", "primed", "stall"])
+@pytest.mark.alone
 def test_the_cmsis_style_step_is_its_model_bit_for_bit(runs, paper_design, name):
     b = _bench()
     (x, w, v), tr = runs[0][name]
@@ -117,6 +120,7 @@ def test_the_cmsis_style_step_is_its_model_bit_for_bit(runs, paper_design, name)
         assert model.step(*step)[0] == tr.tau["cmsis"][k], (name, k)
 
 
+@pytest.mark.alone
 def test_the_stall_wraps_the_cmsis_style_integral_and_not_pipebots(runs, paper_design):
     _, tr = runs[0]["stall"]
     limit = paper_design.fixed.pid["tau_limit"]
@@ -126,18 +130,19 @@ def test_the_stall_wraps_the_cmsis_style_integral_and_not_pipebots(runs, paper_d
     assert 300 < first_negative < 600
 
 
+@pytest.mark.alone
 def test_every_call_has_an_instruction_count(runs):
     b = _bench()
     out, overhead, _ = runs
-    assert 0 < b.instructions([overhead])[0] < 20
+    assert 0 < b.cl_run.instructions([overhead])[0] < 20
     for _, tr in out.values():
-        for v in b.VARIANTS:
-            counts = b.instructions(tr.ticks[v])
+        for v in b.cl_run.VARIANTS:
+            counts = b.cl_run.instructions(tr.ticks[v])
             assert len(counts) == len(tr.tau[v]) and all(100 < n < 2000 for n in counts), (v, min(counts))
 
 
 def test_flash_and_stack_of_each_step_are_read(image):
-    for v in _bench().VARIANTS:
+    for v in _bench().cl_run.VARIANTS:
         assert image.flash[v] > 0 and image.stack[v] >= 0, (v, image.flash, image.stack)
     assert image.flash["cmsis"] > 100  # the step and the matrix-vector function
 
@@ -180,7 +185,7 @@ def test_the_breakdown_adds_up_and_names_the_derivative_kick(paper_design):
     walk = walk_inputs(50, seed=3)
     model = b.cmsis_like.CmsisLikeController(b.cmsis_like.scales(paper_design.doc))
     c_tau = [model.step(*step)[0] for step in zip(*walk)]
-    d = b.compare(paper_design.doc, paper_design.fixed, walk, c_tau, prime=False)
+    d = b.cl_compare.compare(paper_design.doc, paper_design.fixed, walk, c_tau, prime=False)
     assert d.steps == 50 and d.max_lsb > 0
     assert d.at_step == 0 and max(d.sources_at_max, key=lambda k: abs(d.sources_at_max[k])) == "D"
 
@@ -191,8 +196,8 @@ def test_the_recording_reader_gives_the_steps_the_firmware_ran(paper_design, tmp
 
     b = _bench()
     generate(paper_design.doc, tmp_path / "generated")
-    run = b.record_paper3(paper_design.doc, tmp_path, tmp_path / "run")
-    rec = b.read_recording(run, tmp_path / "generated" / "pipebot.dbc")
+    run = b.cl_inputs.record_paper3(paper_design.doc, tmp_path, tmp_path / "run")
+    rec = b.cl_inputs.read_recording(run, tmp_path / "generated" / "pipebot.dbc")
     assert len(rec.x) == len(rec.tau) == 2000
     state = bittrue.ControllerState()
     assert [bittrue.step(paper_design.fixed, state, *s) for s in zip(rec.x, rec.omega, rec.v_ref)] == rec.tau

@@ -11,7 +11,7 @@ import pytest
 
 from pipebot.designer import config
 from pipebot.common.errors import ConfigError
-from pipebot.hil.faults import spec
+from pipebot.hil.contract import fault_schema as spec
 from pipebot.hil.results.metrics import MetricOptions
 from pipebot.hil.robot import scenario
 from pipebot.hil.robot.sensors import EncoderSettings, ImuSettings

@@ -88,7 +88,7 @@ def _symbols(elf) -> list[str]:
 
 def _members(elf) -> list[str]:
     """Archive members the link pulled in, as ``lib.a(member.o)``."""
-    return _size_report().linked_by_object(elf.with_suffix(".map"), elf.parent)[1]
+    return _size_report().image_sizes.linked_by_object(elf.with_suffix(".map"), elf.parent)[1]
 
 
 @pytest.mark.parametrize("target", TARGETS)
@@ -103,8 +103,8 @@ def test_the_image_builds_with_the_strict_flags_from_the_host_sources(images, ta
         for flag in (*ctools.STRICT_FLAGS, f"-mcpu={target}", "-mthumb", "-mfloat-abi=soft"):
             assert f" {flag} " in f" {ln} ", f"{flag} missing: {ln}"
     # the same core and codec files as the host program, only the port differs
-    for src in ("core/pb_control.c", "core/pb_supervisor.c", "core/pb_app.c", "codec/pb_crc16.c",
-                "codec/pb_cobs.c", "codec/pb_serial_frame.c", f"{art.generated}/pb_messages.c",
+    for src in ("core/pb_control.c", "core/pb_supervisor.c", "app/pb_app.c", "app/pb_app_period.c",
+                "codec/pb_crc16.c", "codec/pb_cobs.c", "codec/pb_serial_frame.c", f"{art.generated}/pb_messages.c",
                 f"{art.generated}/pb_ctrl_step_design.c"):
         assert src in sources, (src, sorted(sources))
     assert not any("ports/posix" in s for s in sources)
@@ -147,7 +147,7 @@ def test_no_heap_and_only_memcpy_and_memset_from_the_c_library(images, target):
 @pytest.mark.parametrize("target", TARGETS)
 def test_sizes_are_within_budget(images, target):
     sr = _size_report()
-    s = sr.measure(target, images[target].elf.parent)
+    s = sr.image_sizes.measure(target, images[target].elf.parent)
     assert s.over_budget() == [], s.over_budget()
     assert s.flash <= 16 * 1024 and s.ram <= 4 * 1024 and s.core_flash <= 2 * 1024
     assert s.sections[".stack"] == 1024
@@ -180,12 +180,12 @@ def test_the_app_reaches_the_step_only_through_the_instruction_counter(images, t
 
 
 def test_the_pil_frame_ids_are_not_in_the_dbc(images):
-    from pipebot.hil.links import pil
+    from pipebot.hil.links.pil import frames
     from pipebot.hil.links.wire_codec import Wire
 
     wire = Wire(images["cortex-m3"].generated / "pipebot.dbc")
     used = {m.can_id & 0xFF for m in wire.by_name.values()}
-    assert used.isdisjoint(pil.PIL_IDS), sorted(used & set(pil.PIL_IDS))
+    assert used.isdisjoint(frames.PIL_IDS), sorted(used & set(frames.PIL_IDS))
 
 
 def test_an_unknown_target_is_one_clear_error(design, tmp_path):

@@ -36,7 +36,7 @@ import pytest
 import ctools
 from pipebot.designer import bittrue
 from pipebot.designer.codegen import generate
-from pipebot.hil.links.pil import ticks_to_instructions
+from pipebot.hil.links.pil.frames import ticks_to_instructions
 
 FIRMWARE = ctools.REPO / "firmware"
 CORES = ("cortex-m3", "cortex-m4")

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from pipebot.hil.runners.faults import fault_scenarios
+from pipebot.hil.runners.fault_runs import fault_scenarios
 
 CLI = [sys.executable, "-m", "pipebot.cli"]
 TIMEOUT_S = 600

@@ -19,11 +19,11 @@ from pipebot.designer.firmware_build import build_firmware
 from pipebot.hil.faults.link_faults import flip_bits
 from pipebot.hil.links.firmware_proc import FirmwareProcess
 from pipebot.hil.robot import scenario as scenarios
-from pipebot.hil.runners.faults import fault_scenarios
-from pipebot.hil.runners.lockstep import Hold
+from pipebot.hil.runners.fault_runs import fault_scenarios
+from pipebot.hil.contract.hold import Hold
 
 LOSSY_TIMEOUT_S = 0.1  # --answer-timeout over a link known to lose frames
-from pipebot.hil.runners.reproduce import PIL_CORE, pil_missing
+from pipebot.hil.runners.paper_build import PIL_CORE, pil_missing
 from pipebot.hil.runners.session import TransportOptions, run
 
 STEADY = """
@@ -245,6 +245,7 @@ class LossyProxy:
 
 
 @pytest.mark.parametrize("drop, ber", [(0.1, 0.0), (0.0, 1e-3)], ids=["drop-10pct", "ber-1e-3"])
+@pytest.mark.alone
 def test_lockstep_over_a_real_lossy_link_counts_missed_steps_instead_of_ending(drop, ber, paper_design, art,
                                                                                tmp_path):
     """Issue 9: through a proxy losing 10 % of the frames, `pipebot hil --transport serial` stopped at step 3;

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from pipebot.hil.faults.spec import DEFAULT_HOLD_PERIODS, KINDS, FaultPlan, parse
+from pipebot.hil.contract.fault_schema import DEFAULT_HOLD_PERIODS, KINDS, FaultPlan, parse
 from pipebot.hil.robot import scenario as scenarios
 from pipebot.hil.robot.scenario import ScenarioError
 
@@ -51,32 +51,32 @@ def test_step_ranges_and_time_ranges_resolve_to_steps():
 @pytest.mark.parametrize("entry, key, words", [
     ('kind = "explode"', "faults[0].kind", "must be one of"),
     ('start_s = 0.1', "faults[0].kind", "missing"),
-    ('kind = "drop"\nprobability = 1.5', "faults[0].probability", "within [0, 1]"),
+    ('kind = "drop"\nprobability = 1.5', "faults[0].probability", "must be from 0 to 1, got 1.5"),
     ('kind = "drop"\nprobability = inf', "faults[0].probability", "finite"),
     ('kind = "drop"\nprobability = nan', "faults[0].probability", "finite"),
     ('kind = "drop"\nprobability = true', "faults[0].probability", "must be a number"),
-    ('kind = "drop"\nseed = -1', "faults[0].seed", "within"),
+    ('kind = "drop"\nseed = -1', "faults[0].seed", "an integer from 0 to"),
     ('kind = "drop"\nseed = 1.5', "faults[0].seed", "integer"),
     ('kind = "delay"', "faults[0].periods", "periods or extra_periods > 0"),
-    ('kind = "delay"\nperiods = 100000000', "faults[0].periods", "within"),
+    ('kind = "delay"\nperiods = 100000000', "faults[0].periods", "an integer from 0 to 100000"),
     ('kind = "delay"\nperiods = 1\nextra_periods = inf', "faults[0].extra_periods", "integer"),
     ('kind = "restart"', "faults[0].periods", "missing"),
     ('kind = "restart"\nperiods = 3\nend_s = 0.9', "faults[0].end_s", "unknown key"),
     ('kind = "kill"\nend_step = 9', "faults[0].end_step", "unknown key"),
     ('kind = "serial_ber"', "faults[0].ber", "missing"),
     ('kind = "serial_ber"\nber = 0.0', "faults[0].ber", "> 0"),
-    ('kind = "serial_ber"\nber = 0.9', "faults[0].ber", "within"),
+    ('kind = "serial_ber"\nber = 0.9', "faults[0].ber", "> 0 and at most 0.5"),
     ('kind = "silent"', "faults[0].sensor", "must be one of imu, wheels"),
     ('kind = "silent"\nsensor = "gps"', "faults[0].sensor", "must be one of"),
     ('kind = "stuck"\nsensor = "imu"\nsignals = ["OMEGA1"]', "faults[0].signals", "not one of"),
     ('kind = "noise"\nsensor = "imu"', "faults[0].std", "missing"),
-    ('kind = "noise"\nsensor = "imu"\nstd = -1.0', "faults[0].std", "within"),
-    ('kind = "bias"\nsensor = "imu"\nvalue = 1e308', "faults[0].value", "within"),
+    ('kind = "noise"\nsensor = "imu"\nstd = -1.0', "faults[0].std", "from 0 to 1000"),
+    ('kind = "bias"\nsensor = "imu"\nvalue = 1e308', "faults[0].value", "from -1000 to 1000"),
     ('kind = "beyond_range"\nangle_deg = 1e400', "faults[0].angle_deg", "finite"),
     ('kind = "drop"\nstart_s = 2.0', "faults[0].start_s", "not before duration_s"),
     ('kind = "drop"\nstart_s = 0.5\nend_s = 0.4', "faults[0].end_s", "after the start"),
     ('kind = "drop"\nstart_s = 0.1\nstart_step = 5', "faults[0]", "not both"),
-    ('kind = "drop"\nstart_step = 100000000000', "faults[0].start_step", "within"),
+    ('kind = "drop"\nstart_step = 100000000000', "faults[0].start_step", "an integer from 0 to 1000000000"),
     ('kind = "drop"\nmessages = "IMU"', "faults[0].messages", "list of 1 to 16 names"),
     ('kind = "drop"\nmessages = []', "faults[0].messages", "list of 1 to 16 names"),
     ('kind = "drop"\nmessages = ["IMU\\u0000"]', "faults[0].messages", "not a message or signal name"),
@@ -92,7 +92,8 @@ def test_a_bad_fault_entry_is_one_line_naming_the_key(entry, key, words):
 
 
 def test_an_integer_beyond_the_float_range_is_one_line():
-    with pytest.raises(ScenarioError, match=r"faults\[0\]\.probability: must be within .* too large"):
+    with pytest.raises(ScenarioError, match=r"faults\[0\]\.probability: must be finite, got an integer of about 401 "
+                                            r"digits \(beyond the float range\)"):
         load(f"[[faults]]\nkind = \"drop\"\nprobability = {10**400}\n")
 
 
@@ -106,9 +107,9 @@ def test_faults_must_be_tables_and_bounded_in_number():
 
 
 @pytest.mark.parametrize("entry, words", [
-    ("hold_periods = -1", "actuators.hold_periods: must be within"),
+    ("hold_periods = -1", "actuators.hold_periods: must be an integer from 0 to 100000, got -1"),
     ("hold_periods = 1.5", "actuators.hold_periods: must be an integer"),
-    ("hold_periods = 1000000000", "actuators.hold_periods: must be within"),
+    ("hold_periods = 1000000000", "actuators.hold_periods: must be an integer from 0 to 100000"),
     ("timeout = 2", "actuators.timeout: unknown key"),
 ])
 def test_a_bad_actuators_table_is_one_line(entry, words):
@@ -129,7 +130,7 @@ def test_fault_metrics_are_known_to_checks():
 
 
 def test_parse_directly_rejects_a_non_table_actuators():
-    from pipebot.hil.faults.spec import FaultSpecError
+    from pipebot.hil.contract.fault_schema import FaultSpecError
 
     with pytest.raises(FaultSpecError, match="actuators: must be a table"):
         parse([], 3, 1.0)

@@ -61,6 +61,19 @@ def test_every_harness_has_seeds_and_the_makefile_lists_them_all():
         assert (fuzz_run.FUZZ_DIR / f"fuzz_{h}.c").is_file()
 
 
+def test_the_committed_seeds_are_what_fuzz_corpus_writes(tmp_path):
+    """tests/fuzz_corpus.py remakes every harness's seeds from the paper design: byte for byte the committed ones."""
+    import fuzz_corpus
+
+    assert fuzz_corpus.CORPUS == fuzz_run.CORPUS
+    assert fuzz_corpus.main(["-o", str(tmp_path)]) == 0
+    written = {p.relative_to(tmp_path): p.read_bytes() for p in sorted(tmp_path.rglob("*")) if p.is_file()}
+    committed = {p.relative_to(fuzz_run.CORPUS): p.read_bytes() for p in sorted(fuzz_run.CORPUS.rglob("*"))
+                 if p.is_file()}
+    assert set(written) == set(committed)
+    assert [name for name in written if written[name] != committed[name]] == []
+
+
 @pytest.mark.parametrize("harness", fuzz_run.HARNESSES)
 def test_harness_runs_clean_for_a_bounded_time(harness, harnesses, tmp_path):
     r = fuzz_run.run(harnesses[harness], tmp_path, fuzz_run.CORPUS / harness, seconds=FUZZ_SECONDS)

@@ -24,8 +24,8 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from pipebot.hil.links import framing
 from pipebot.hil.links.can_hub.client import BCM, NOBUS, RAW, Client
-from pipebot.hil.links.can_hub.protocol import (MAX_CHANNEL_NAME, MAX_COMMAND, ElementReader, Malformed,
-                                        Open, Overlong, command_tokens, parse_command)
+from pipebot.hil.links.can_hub.element_reader import MAX_COMMAND, ElementReader, Overlong
+from pipebot.hil.links.can_hub.protocol import MAX_CHANNEL_NAME, Malformed, Open, command_tokens, parse_command
 
 FUZZ = settings(max_examples=300, deadline=None)
 

@@ -17,7 +17,9 @@ from pipebot.hil.links import link_budget
 from pipebot.hil.robot import scenario as scenarios
 from pipebot.hil.links.firmware_proc import FirmwareError, FirmwareProcess
 from pipebot.hil.links.serial_link import SerialLink
-from pipebot.hil.runners.lockstep import ANSWER_TIMEOUT_S, HashMismatch, HilError, run_lockstep
+from pipebot.hil.contract.run_errors import HashMismatch, HilError
+from pipebot.hil.contract.waits import ANSWER_TIMEOUT_S
+from pipebot.hil.runners.lockstep import run_lockstep
 from pipebot.hil.results.recorder import COLUMNS, Recorder
 from pipebot.hil.runners.session import TransportOptions, run
 from pipebot.hil.links.sil_library import SilApp, load_library
@@ -88,6 +90,7 @@ def test_a_firmware_of_another_design_is_refused(paper_design, art, short_scenar
     assert r.outcome.steps_done == int(round(0.3 * 1500))
 
 
+@pytest.mark.alone
 def test_a_firmware_that_dies_is_reported_within_a_bound_and_the_run_is_kept(paper_design, art, short_scenario, tmp_path):
     wire = Wire(art.generated / "pipebot.dbc")
     fw = FirmwareProcess(art.host_program, ["--mode", "lockstep"])
@@ -111,6 +114,7 @@ def test_a_firmware_that_dies_is_reported_within_a_bound_and_the_run_is_kept(pap
     assert len(torques(tmp_path)) == 100
 
 
+@pytest.mark.alone
 def test_a_firmware_that_never_announces_is_one_line_within_seconds(tmp_path):
     t0 = time.monotonic()
     with pytest.raises(FirmwareError, match="did not announce its port within 2 s"):
@@ -153,6 +157,7 @@ def test_can_budget_worst_case_frame_and_refusal(art):
         link_budget.check(link_budget.serial_budget(wire, 1000.0, 115200))
 
 
+@pytest.mark.alone
 def test_realtime_over_serial_reports_latency_jitter_and_deadlines(paper_design, art, short_scenario, tmp_path):
     """The figures exist and are plausible; their values depend on the machine (benchmarks/ has them)."""
     r = run(paper_design.doc, short_scenario, art, TransportOptions("serial", mode="realtime"), tmp_path)
@@ -171,12 +176,13 @@ def test_realtime_needs_a_firmware_clock(paper_design, art, short_scenario, tmp_
         run(paper_design.doc, short_scenario, art, TransportOptions("sil", mode="realtime"), tmp_path)
 
 
+@pytest.mark.alone
 def test_python_can_logger_records_a_run_over_the_hub(paper_design, art, short_scenario, tmp_path):
     """python-can's own tool, on the same hub as harness and firmware, records the run's traffic."""
     import signal
     import subprocess
     import sys
-    from pipebot.hil.links.can_hub import CanHub
+    from pipebot.hil.links.can_hub.server import CanHub
     hub = CanHub("127.0.0.1", 0)
     hub.start()
     log = tmp_path / "logger.log"
@@ -204,7 +210,7 @@ def test_python_can_logger_records_a_run_over_the_hub(paper_design, art, short_s
 @pytest.mark.parametrize("name", ["paper-1", "paper-2", "paper-3"])
 def test_pil_torques_equal_sil_bit_for_bit(paper_design, art, name, tmp_path):
     """The emulated Cortex-M3 (QEMU) answers every step of the paper's scenarios exactly as the SIL library."""
-    from pipebot.hil.runners.reproduce import pil_missing
+    from pipebot.hil.runners.paper_build import pil_missing
     missing = pil_missing()
     if missing:
         pytest.skip(missing)
@@ -221,6 +227,7 @@ def test_pil_torques_equal_sil_bit_for_bit(paper_design, art, name, tmp_path):
     assert ins["steps"] == 2000 and 100 < ins["min"] <= ins["median"] <= ins["max"] <= 300
 
 
+@pytest.mark.alone
 def test_realtime_over_can_runs_on_the_firmware_clock(paper_design, art, short_scenario, tmp_path):
     r = run(paper_design.doc, short_scenario, art, TransportOptions("can", mode="realtime"), tmp_path)
     assert r.outcome.error is None and r.outcome.steps_done == 300

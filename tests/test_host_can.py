@@ -4,7 +4,7 @@ The program (firmware/ports/posix) is built from the paper design into a
 temporary folder (``designer.firmware_build.build_firmware``, as ``pipebot
 build`` does; and once more with ASan/UBSan: every test runs on both) and
 started with ``--can-socketcand 127.0.0.1:PORT`` as the second client of a
-:class:`hil.links.can_hub.CanHub`. The harness is python-can's own ``socketcand``
+:class:`hil.links.can_hub.server.CanHub`. The harness is python-can's own ``socketcand``
 interface on the same channel, with the DBC's messages
 (:class:`hil.links.wire_codec.Wire`); torques are compared with the designer's
 bit-true model. A socketcand server played by hand in the test checks what
@@ -39,7 +39,7 @@ import ctools
 import hostfw
 from socketcan_env import VCAN, prebuilt_or_build
 from pipebot.designer import bittrue, config
-from pipebot.hil.links.can_hub import CanHub
+from pipebot.hil.links.can_hub.server import CanHub
 from pipebot.hil.links.wire_codec import Wire
 
 HOST = "127.0.0.1"
@@ -347,10 +347,12 @@ def test_malformed_text_from_another_client_on_the_channel_does_not_break_it(fw,
     assert seen["STATUS"]["STATE"] == 1
 
 
+@pytest.mark.alone
 def test_link_silence_goes_safe_and_traffic_brings_it_back(fw):
     hostfw.check_link_silence_goes_safe_and_back(fw.h, LINK_TIMEOUT_S)
 
 
+@pytest.mark.alone
 def test_hub_stop_ends_the_program_with_status_1_and_one_line(fw, design):
     fw.h.start_run(2000)
     for k in range(5):
@@ -384,6 +386,7 @@ def test_another_channel_is_another_bus(built, hub, design):
         f.close()
 
 
+@pytest.mark.alone
 def test_realtime_mode_ticks_on_its_own_clock(built, hub):
     program, wire = built
     f = OnHub(program, wire, hub, CHANNEL, "--mode", "realtime")
@@ -585,6 +588,7 @@ def _one_line_exit_2(prog: Program, says: str, within: float) -> float:
     return took
 
 
+@pytest.mark.alone
 def test_a_refused_connection_is_one_line_and_exit_2(built):
     program, _ = built
     port = _free_port()
@@ -595,6 +599,7 @@ def test_a_refused_connection_is_one_line_and_exit_2(built):
         prog.close()
 
 
+@pytest.mark.alone
 def test_an_unreachable_address_gives_up_within_the_connect_timeout(built):
     program, _ = built
     prog = Program(program, "--can-socketcand", "192.0.2.1:29536")  # TEST-NET-1: nobody answers
@@ -611,6 +616,7 @@ def test_an_unreachable_address_gives_up_within_the_connect_timeout(built):
     ("garbage", "expected '< hi >' (on connect), got text that is not a socketcand element"),
     ("close", "the server closed the connection before '< ok >' (answering '< rawmode >')"),
 ])
+@pytest.mark.alone
 def test_a_failed_handshake_is_one_line_and_exit_2_within_its_timeout(built, script, says):
     program, _ = built
     server = FakeServer()

@@ -285,6 +285,7 @@ def test_watchdog_goes_safe_without_imu_and_back_to_run(fw, design):
     assert any(_torques(answer))
 
 
+@pytest.mark.alone
 def test_link_silence_goes_safe_and_traffic_brings_it_back(fw, design):
     check_link_silence_goes_safe_and_back(fw.h, LINK_TIMEOUT_S)
 
@@ -307,6 +308,7 @@ def test_a_stop_signal_exits_cleanly_with_status_0(fw, sig):
     assert fw.proc.stderr.read() == b""
 
 
+@pytest.mark.alone
 def test_realtime_mode_ticks_on_its_own_clock(built):
     program, db = built
     fw = Firmware(program, db, "--mode", "realtime")

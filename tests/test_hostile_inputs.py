@@ -188,9 +188,9 @@ def test_safe_slug_keeps_safe_names_and_separates_cleaned_ones():
 
 
 def test_reproduce_names_its_run_folders_with_safe_slug():
-    """hil/runners/reproduce.py builds run folders through the same function as pipebot hil."""
+    """hil/runners/run_folders.py builds run folders through the same function as pipebot hil."""
     from pipebot.hil.results.run_folder import safe_slug
-    from pipebot.hil.runners.reproduce import run_folder_name
+    from pipebot.hil.runners.run_folders import run_folder_name
 
     for name, transport in (("../../etc", "sil"), ("a/b", "can"), ("paper-1", "..")):
         got = run_folder_name(name, transport)

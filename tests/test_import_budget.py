@@ -44,9 +44,18 @@ HEAVY = ("control", "scipy", "matplotlib", "numpy", "can", "cantools", "jinja2",
 """What no command needs before it runs: the designer's numerics, the plots, the links, the templates."""
 
 
+PARSER_HARNESS = frozenset({"pipebot.hil", "pipebot.hil.contract", "pipebot.hil.contract.transports",
+                            "pipebot.hil.links", "pipebot.hil.links.can_hub", "pipebot.hil.links.can_hub.hub_options"})
+"""What of the harness the command line's parser reads: the transports' list and the hub's options (each
+imports nothing but argparse), and the docstring-only packages around them."""
+HARNESS = "pipebot.hil"
+"""The harness: forbidden to a command that does not run it, but for :data:`PARSER_HARNESS`."""
+
+
 def forbidden_in(modules: list[str], forbidden: tuple[str, ...]) -> list[str]:
-    """The modules that are, or are inside, one of the ``forbidden`` packages."""
-    return sorted(m for m in modules for f in forbidden if m == f or m.startswith(f + "."))
+    """The modules that are, or are inside, one of the ``forbidden`` packages (the parser's harness allowed)."""
+    return sorted(m for m in modules for f in forbidden if (m == f or m.startswith(f + "."))
+                  and not (f == HARNESS and m in PARSER_HARNESS))
 
 
 def imported_by(tmp_path: Path, *args: str, preload: str | None = None) -> dict:
@@ -69,7 +78,7 @@ def built(tmp_path_factory, paper_design):
 def test_version_imports_nothing_heavy_and_no_harness(tmp_path):
     r = imported_by(tmp_path, "--version")
     assert r["code"] == 0 and "pipebot.cli" in r["modules"]
-    assert forbidden_in(r["modules"], HEAVY + ("hil", "pipebot.designer.config", "pipebot.designer.design")) == []
+    assert forbidden_in(r["modules"], HEAVY + (HARNESS, "pipebot.designer.config", "pipebot.designer.design")) == []
 
 
 def test_a_planted_import_is_caught(tmp_path):
@@ -83,13 +92,13 @@ def test_presets_imports_the_config_but_not_the_numerics(tmp_path):
     r = imported_by(tmp_path, "presets")
     assert r["code"] == 0 and "pipebot.designer.config" in r["modules"]
     assert forbidden_in(r["modules"], ("control", "scipy", "matplotlib", "can", "cantools", "jinja2", "serial",
-                                       "hil", "pipebot.designer.design", "pipebot.designer.lqr")) == []
+                                       HARNESS, "pipebot.designer.design", "pipebot.designer.lqr")) == []
 
 
 def test_can_hub_help_imports_nothing_heavy(tmp_path):
     r = imported_by(tmp_path, "can-hub", "--help")
     assert r["code"] == 0
-    assert forbidden_in(r["modules"], HEAVY + ("hil",)) == []
+    assert forbidden_in(r["modules"], HEAVY + (HARNESS,)) == []
 
 
 def test_a_started_can_hub_imports_the_hub_only(tmp_path):
@@ -114,7 +123,9 @@ def test_hil_over_sil_imports_neither_python_control_nor_scipy_nor_matplotlib(tm
     # exit status 1: a check failed (paper-3's "torques converge within 0.02 s" does not hold); 2 would be an error
     assert r["code"] in (0, 1) and (tmp_path / "run" / "fig4.png").stat().st_size > 10_000
     assert {"pipebot.hil.runners.lockstep", "pipebot.hil.links.sil_link", "numpy", "cantools"} <= set(r["modules"])
-    assert forbidden_in(r["modules"], ("control", "scipy", "matplotlib", "serial", "jinja2", "pipebot.hil.links.can_hub",
+    # the parser reads the hub's options (hil/links/can_hub/hub_options.py, argparse only), never the hub itself
+    assert forbidden_in(r["modules"], ("control", "scipy", "matplotlib", "serial", "jinja2",
+                                       "pipebot.hil.links.can_hub.server", "pipebot.hil.links.can_hub.serving_loop",
                                        "pipebot.hil.links.pil", "pipebot.designer.design", "pipebot.designer.lqr")) == []
 
 
@@ -122,21 +133,21 @@ def test_design_imports_the_numerics_and_no_harness(tmp_path):
     r = imported_by(tmp_path, "design", "-o", str(tmp_path / "build"))
     assert r["code"] == 0
     assert {"control", "scipy.signal", "pipebot.designer.lqr"} <= set(r["modules"])
-    assert forbidden_in(r["modules"], ("hil", "can", "cantools", "jinja2", "serial")) == []
+    assert forbidden_in(r["modules"], (HARNESS, "can", "cantools", "jinja2", "serial")) == []
 
 
 def _options(parser: argparse.ArgumentParser) -> list[tuple]:
     return [(a.option_strings, a.default, a.help, a.dest) for a in parser._actions if a.dest != "help"]
 
 
-def test_pipebot_can_hub_declares_the_hubs_own_options():
-    """pipebot/commands/can_hub.py repeats hil.links.can_hub.add_arguments (so that the parser does not import
-    the hub): they must not drift apart."""
-    from pipebot.hil.links import can_hub
+def test_pipebot_can_hub_takes_the_hubs_own_options():
+    """``pipebot can-hub`` and ``python -m pipebot.hil.links.can_hub`` take the same options, declared once
+    (hil/links/can_hub/hub_options.py, which imports only argparse: the parser does not import the hub)."""
+    from pipebot.hil.links.can_hub.hub_options import add_arguments
 
     sub = next(a for a in cli.build_parser()._actions if a.dest == "command").choices["can-hub"]
     hub = argparse.ArgumentParser()
-    can_hub.add_arguments(hub)
+    add_arguments(hub)
     assert _options(sub) == _options(hub)
     for bad in ("70000", "-1", "http"):
         for parser in (sub, hub):

@@ -71,8 +71,12 @@ def test_the_wheel_holds_pipebot_and_its_dist_info_alone(wheel):
     # the package data the CLI needs from an install: templates, firmware sources, presets, scenarios
     for needed in ("pipebot/templates/pb_design.h.j2", "pipebot/firmware/core/pb_control.c",
                    "pipebot/firmware/Makefile", "pipebot/designer/presets/paper.toml",
-                   "pipebot/hil/robot/scenarios/paper-3.toml", "pipebot/hil/sweep/specs/roa.toml"):
+                   "pipebot/hil/robot/scenarios/paper-3.toml", "pipebot/hil/sweep/specs/roa.toml",
+                   "pipebot/firmware/app/pb_app.c"):
         assert needed in paths
+    # the batch loop's C (hil/batch/build.py builds it from an install too), every file of it
+    batch_c = sorted(f"pipebot/hil/batch/c/{p.name}" for p in (ctools.REPO / "hil" / "batch" / "c").glob("*.[ch]"))
+    assert "pipebot/hil/batch/c/pb_sil_batch.c" in batch_c and set(batch_c) <= set(paths)
 
 
 def test_a_fresh_venv_with_the_wheel_imports_pipebot_and_nothing_else_of_ours(wheel, tmp_path):

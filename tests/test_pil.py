@@ -1,4 +1,4 @@
-"""Processor in the loop: the Cortex-M images running in QEMU (hil/links/pil.py).
+"""Processor in the loop: the Cortex-M images running in QEMU (hil/links/pil/).
 
 The M3 image boots on mps2-an385, answers SETPOINT with STATUS carrying the
 design hash, and runs 300 lockstep steps whose torques are those of the
@@ -38,7 +38,8 @@ import hostfw
 from pipebot.designer import bittrue, config
 from pipebot.designer.design import make_design
 from pipebot.common.errors import UserError
-from pipebot.hil.links import pil
+from pipebot.hil.contract.run_errors import LinkError
+from pipebot.hil.links.pil import cpu_claim, cycle_port, frames, qemu
 from pipebot.hil.links.framing import Frame, encode_frame
 from pipebot.hil.links.serial_link import SerialLink, read_frame_log
 from pipebot.hil.links.wire_codec import Wire
@@ -79,7 +80,7 @@ def built(design, tmp_path_factory):
 
     root = tmp_path_factory.mktemp("pil")
     elfs = {}
-    for t in pil.MACHINES:
+    for t in qemu.MACHINES:
         try:
             elfs[t] = build_firmware(design.doc, root, target=t).elf
         except UserError as exc:
@@ -89,7 +90,7 @@ def built(design, tmp_path_factory):
 
 # ---- the harness side -------------------------------------------------------
 
-def _serial_link(q: pil.QemuFirmware, wire: Wire) -> SerialLink:
+def _serial_link(q: qemu.QemuFirmware, wire: Wire) -> SerialLink:
     return SerialLink(q.port, {c.can_id & 0xFF: c.can_id for c in wire.by_name.values()})
 
 
@@ -159,7 +160,7 @@ def _report(capsys, line: str) -> None:
 def test_m3_runs_300_lockstep_steps_bit_true_with_an_instruction_count_each(built, design, capsys, tmp_path):
     elfs, wire, _ = built
     rx_log = tmp_path / "rx.log"
-    with pil.QemuFirmware(elfs["cortex-m3"], "cortex-m3", wire=wire, frame_log=rx_log) as q:
+    with qemu.QemuFirmware(elfs["cortex-m3"], "cortex-m3", wire=wire, frame_log=rx_log) as q:
         assert q.hello.design_hash32 == int(design.hash[:8], 16) and q.hello.core == 3
         assert q.hello.mode == "lockstep"
         link = _serial_link(q, wire)
@@ -181,7 +182,7 @@ def test_m3_runs_300_lockstep_steps_bit_true_with_an_instruction_count_each(buil
     received = sum(len(f) for _, _, f in read_frame_log(rx_log))
     # QEMU's UART sends a byte per guest store; a read takes every byte there, not one (as it once did)
     assert reads < received, (reads, received)
-    _report(capsys, f"PIL cortex-m3 (mps2-an385, -icount shift={pil.ICOUNT_SHIFT}): {STEPS_M3} lockstep steps in "
+    _report(capsys, f"PIL cortex-m3 (mps2-an385, -icount shift={frames.ICOUNT_SHIFT}): {STEPS_M3} lockstep steps in "
                     f"{seconds:.3f} s = {1000 * seconds / STEPS_M3:.3f} s per 1,000 steps; instructions per "
                     f"step min {min(counts)} median {statistics.median(counts):g} max {max(counts)}; "
                     f"stack used {stack} B")
@@ -189,7 +190,7 @@ def test_m3_runs_300_lockstep_steps_bit_true_with_an_instruction_count_each(buil
 
 def test_m4_runs_lockstep_bit_true_once(built, design, capsys):
     elfs, wire, _ = built
-    with pil.QemuFirmware(elfs["cortex-m4"], "cortex-m4", wire=wire) as q:
+    with qemu.QemuFirmware(elfs["cortex-m4"], "cortex-m4", wire=wire) as q:
         assert q.hello.core == 4 and q.hello.design_hash32 == int(design.hash[:8], 16)
         seconds, _, _ = _lockstep(q, _serial_link(q, wire), wire, design, STEPS_M4, seed=7)
         counts = [n for _, n in q.instructions()]
@@ -269,7 +270,7 @@ def test_the_instruction_count_is_what_an_instruction_trace_counts(built, design
     elfs, wire, _ = built
     elf = elfs[core]
     log = tmp_path / "exec.log"
-    with pil.QemuFirmware(elf, core, wire=wire, trace_log=log, hello_timeout=10.0) as q:
+    with qemu.QemuFirmware(elf, core, wire=wire, trace_log=log, hello_timeout=10.0) as q:
         _lockstep(q, _serial_link(q, wire), wire, design, TRACE_STEPS, seed=3)
         measured = [n for _, n in q.instructions()]
     assert log.stat().st_size < TRACE_MAX_BYTES
@@ -289,7 +290,7 @@ def test_the_instruction_count_is_what_an_instruction_trace_counts(built, design
 def test_garbage_and_damaged_frames_are_dropped_counted_and_survived(built, design):
     """As tests/test_host_pty.py checks the host port: the same counts from the Cortex-M port."""
     elfs, wire, _ = built
-    with pil.QemuFirmware(elfs["cortex-m3"], "cortex-m3", wire=wire) as q:
+    with qemu.QemuFirmware(elfs["cortex-m3"], "cortex-m3", wire=wire) as q:
         link = _serial_link(q, wire)
         v_ref = 4000
         _start(link, wire, design, v_ref)
@@ -346,9 +347,10 @@ def test_garbage_and_damaged_frames_are_dropped_counted_and_survived(built, desi
         assert seen["STATUS"]["STATE"] == 1
 
 
+@pytest.mark.alone
 def test_link_silence_goes_safe_on_the_firmware_clock_and_traffic_brings_it_back(built, design):
     elfs, wire, _ = built
-    with pil.QemuFirmware(elfs["cortex-m3"], "cortex-m3", wire=wire) as q:
+    with qemu.QemuFirmware(elfs["cortex-m3"], "cortex-m3", wire=wire) as q:
         link = _serial_link(q, wire)
         _start(link, wire, design, 3000)
         _send(link, wire, "IMU", PHI=500, PHIDOT=0, PSI=500, PSIDOT=0)
@@ -370,9 +372,10 @@ def test_link_silence_goes_safe_on_the_firmware_clock_and_traffic_brings_it_back
 
 # ---- realtime -------------------------------------------------------------------
 
+@pytest.mark.alone
 def test_realtime_mode_ticks_on_the_firmware_clock(built, design):
     elfs, wire, _ = built
-    with pil.QemuFirmware(elfs["cortex-m3"], "cortex-m3", mode="realtime", wire=wire) as q:
+    with qemu.QemuFirmware(elfs["cortex-m3"], "cortex-m3", mode="realtime", wire=wire) as q:
         assert q.hello.mode == "realtime"
         link = _serial_link(q, wire)
         _start(link, wire, design, 3000, first=False)  # the firmware ticks already: TORQUEs may come first
@@ -407,10 +410,10 @@ def test_a_hardfault_is_reported_as_one_line(built, tmp_path):
     assert proc.returncode == 0, proc.stderr
     elf = out / "pipebot-fw-cortex-m3.elf"
     inject, _ = _symbol(elf, "pb_cm_fault_inject")
-    with pil.QemuFirmware(elf, "cortex-m3", wire=wire) as q:
-        q.port.write(encode_frame(pil.PIL_HELLO_ID, 0, bytes([0xFA])))
+    with qemu.QemuFirmware(elf, "cortex-m3", wire=wire) as q:
+        q.port.write(encode_frame(frames.PIL_HELLO_ID, 0, bytes([0xFA])))
         deadline = time.monotonic() + REPLY_TIMEOUT_S
-        with pytest.raises(pil.FirmwareFault) as err:
+        with pytest.raises(frames.FirmwareFault) as err:
             while time.monotonic() < deadline:
                 q.port.read(64)
         assert q.alive()  # stopped, not exited: QEMU is ended by stop()
@@ -420,30 +423,32 @@ def test_a_hardfault_is_reported_as_one_line(built, tmp_path):
 
 def test_qemu_missing_is_one_clear_line(tmp_path, monkeypatch):
     real = shutil.which
-    monkeypatch.setattr(pil.shutil, "which", lambda n, *a, **k: None if n == pil.QEMU else real(n, *a, **k))
-    with pytest.raises(pil.QemuMissing, match=r"qemu-system-arm is not installed; `apt-get install") as err:
-        pil.QemuFirmware(tmp_path / "x.elf").start()
+    monkeypatch.setattr(qemu.shutil, "which", lambda n, *a, **k: None if n == qemu.QEMU else real(n, *a, **k))
+    with pytest.raises(qemu.QemuMissing, match=r"qemu-system-arm is not installed; `apt-get install") as err:
+        qemu.QemuFirmware(tmp_path / "x.elf").start()
     assert "\n" not in str(err.value) and isinstance(err.value, UserError)
 
 
 def test_a_missing_image_is_one_clear_line(tmp_path):
     _need("qemu-system-arm", "apt-get install --no-install-recommends qemu-system-arm")
-    with pytest.raises(pil.PilError, match=r"no firmware image; run `pipebot build --target cortex-m4`"):
-        pil.QemuFirmware(tmp_path / "none.elf", "cortex-m4").start()
+    with pytest.raises(qemu.PilError, match=r"no firmware image; run `pipebot build --target cortex-m4`"):
+        qemu.QemuFirmware(tmp_path / "none.elf", "cortex-m4").start()
 
 
+@pytest.mark.alone
 def test_qemu_exiting_at_start_is_one_clear_line(built, monkeypatch):
     elfs, _, _ = built
-    real = pil.QemuFirmware.command
-    monkeypatch.setattr(pil.QemuFirmware, "command", lambda self, port: [*real(self, port), "-no-such-option"])
-    q = pil.QemuFirmware(elfs["cortex-m3"])
+    real = qemu.QemuFirmware.command
+    monkeypatch.setattr(qemu.QemuFirmware, "command", lambda self, port: [*real(self, port), "-no-such-option"])
+    q = qemu.QemuFirmware(elfs["cortex-m3"])
     t0 = time.monotonic()
-    with pytest.raises(pil.PilError, match=r"exited with status 1 at start: .*no-such-option") as err:
+    with pytest.raises(qemu.PilError, match=r"exited with status 1 at start: .*no-such-option") as err:
         q.start()
     assert time.monotonic() - t0 < 5 and "\n" not in str(err.value)
     assert not q.alive()
 
 
+@pytest.mark.alone
 def test_a_silent_uart_is_one_clear_line_within_seconds(built, tmp_path):
     _, _, _ = built
     src = tmp_path / "silent.c"
@@ -455,9 +460,9 @@ def test_a_silent_uart_is_one_clear_line_within_seconds(built, tmp_path):
     subprocess.run(["arm-none-eabi-gcc", "-mcpu=cortex-m3", "-mthumb", "-O2", "-nostdlib", "-T",
                     str(FIRMWARE / "ports" / "cortex-m" / "pb_cm.ld"), str(src), "-o", str(elf)],
                    check=True, capture_output=True, timeout=60)
-    q = pil.QemuFirmware(elf, "cortex-m3", hello_timeout=1.0)
+    q = qemu.QemuFirmware(elf, "cortex-m3", hello_timeout=1.0)
     t0 = time.monotonic()
-    with pytest.raises(pil.PilError, match=r"did not answer on its UART within 1 s") as err:
+    with pytest.raises(qemu.PilError, match=r"did not answer on its UART within 1 s") as err:
         q.start()
     assert time.monotonic() - t0 < 5 and "\n" not in str(err.value)
     assert not q.alive()  # stopped on the way out
@@ -465,19 +470,19 @@ def test_a_silent_uart_is_one_clear_line_within_seconds(built, tmp_path):
 
 def test_a_wrong_core_is_one_clear_line(built):
     elfs, _, _ = built  # the M3 image runs on the M4 board, and says it is an M3 image
-    with pytest.raises(pil.PilError, match=r"is a Cortex-M3 image, not cortex-m4"):
-        pil.QemuFirmware(elfs["cortex-m3"], "cortex-m4").start()
+    with pytest.raises(qemu.PilError, match=r"is a Cortex-M3 image, not cortex-m4"):
+        qemu.QemuFirmware(elfs["cortex-m3"], "cortex-m4").start()
 
 
 # ---- the decoding helpers (no QEMU needed) ---------------------------------------
 
 def test_ticks_decode_to_instructions_at_3_2_ticks_each():
     # 25 MHz SysTick (40 ns) and 2^7 ns per instruction: 3.2 ticks per instruction
-    assert [pil.ticks_to_instructions(t) for t in (0, 3, 1846, 1847, 1882)] == [0, 1, 577, 577, 588]
+    assert [frames.ticks_to_instructions(t) for t in (0, 3, 1846, 1847, 1882)] == [0, 1, 577, 577, 588]
     for n in range(2000):  # either whole-tick neighbour of n instructions decodes to n
         exact = Fraction(n * 128, 40)
-        assert pil.ticks_to_instructions(math.floor(exact)) == n
-        assert pil.ticks_to_instructions(math.ceil(exact)) == n
+        assert frames.ticks_to_instructions(math.floor(exact)) == n
+        assert frames.ticks_to_instructions(math.ceil(exact)) == n
 
 
 def _torque_wire(tmp_path) -> Wire:
@@ -492,7 +497,7 @@ def test_cycles_pair_with_the_torque_that_follows_in_a_tap_and_a_frame_log(tmp_p
     torque = wire.by_name["TORQUE"]
     stream = b""
     for k, ticks in ((5, 1846), (6, 1882)):
-        stream += encode_frame(pil.PIL_CYCLES_ID, 2 * k, struct.pack("<I", ticks))
+        stream += encode_frame(frames.PIL_CYCLES_ID, 2 * k, struct.pack("<I", ticks))
         stream += encode_frame(torque.can_id & 0xFF, 2 * k + 1, torque.encode({"STEP": k}))
     stream += encode_frame(0x21, 99, bytes(8))  # anything else is passed on, not paired
 
@@ -510,28 +515,28 @@ def test_cycles_pair_with_the_torque_that_follows_in_a_tap_and_a_frame_log(tmp_p
             pass
 
     log = tmp_path / "frames.log"
-    port = pil.CyclePort(FakePort(stream), wire, frame_log=log)
+    port = cycle_port.CyclePort(FakePort(stream), wire, frame_log=log)
     got = b""
     while chunk := port.read(7):
         got += chunk
     port.close()
     assert got == stream  # the tap passes every byte on
     assert port.cycles == [(5, 1846), (6, 1882)]
-    assert pil.cycles_from_frame_log(log, wire) == [(5, 1846), (6, 1882)]
-    frames = [Frame(pil.PIL_CYCLES_ID, 0, struct.pack("<I", 3)), Frame(0x20, 1, torque.encode({"STEP": 9}))]
-    assert pil.cycles_from_frames(frames, wire) == [(9, 3)]
-    assert pil.cycles_from_frames(frames) == [(-1, 3)]
+    assert frames.cycles_from_frame_log(log, wire) == [(5, 1846), (6, 1882)]
+    received = [Frame(frames.PIL_CYCLES_ID, 0, struct.pack("<I", 3)), Frame(0x20, 1, torque.encode({"STEP": 9}))]
+    assert frames.cycles_from_frames(received, wire) == [(9, 3)]
+    assert frames.cycles_from_frames(received) == [(-1, 3)]
 
 
 def test_a_fault_frame_in_the_tap_raises_a_link_error():
-    from pipebot.hil.links.link import LinkError
+    from pipebot.hil.contract.run_errors import LinkError
 
     class FakePort:
         def read(self, n=1):
-            return encode_frame(pil.PIL_FAULT_ID, 0, struct.pack("<II", 0x1234, 0x00010000))
+            return encode_frame(frames.PIL_FAULT_ID, 0, struct.pack("<II", 0x1234, 0x00010000))
 
     with pytest.raises(LinkError, match=r"HardFault at pc=0x00001234 \(CFSR=0x00010000\)"):
-        pil.CyclePort(FakePort()).read(64)
+        cycle_port.CyclePort(FakePort()).read(64)
 
 
 # ---- reading the socket: whole bursts, counts paired with their steps (loopback TCP, no QEMU) ----
@@ -566,7 +571,7 @@ def _answer(wire: Wire, k: int, ticks: int, status: bool) -> bytes:
     out = b""
     if status:
         out += encode_frame(wire.by_name["STATUS"].can_id & 0xFF, 3 * k, wire.by_name["STATUS"].encode({"STATE": 1}))
-    out += encode_frame(pil.PIL_CYCLES_ID, (3 * k + 1) & 0xFF, struct.pack("<I", ticks))
+    out += encode_frame(frames.PIL_CYCLES_ID, (3 * k + 1) & 0xFF, struct.pack("<I", ticks))
     t = wire.by_name["TORQUE"]
     return out + encode_frame(t.can_id & 0xFF, (3 * k + 2) & 0xFF, t.encode({"TAU1": k, "STEP": k}))
 
@@ -575,7 +580,7 @@ def test_a_read_takes_every_byte_that_has_arrived_not_one(tmp_path):
     wire = _torque_wire(tmp_path)
     uart = _Uart()
     try:
-        port = pil.CyclePort(uart.port, wire)
+        port = cycle_port.CyclePort(uart.port, wire)
         link = SerialLink(port, {c.can_id & 0xFF: c.can_id for c in wire.by_name.values()})
         stream = _answer(wire, 0, 1846, status=True)
         uart.peer.sendall(stream)
@@ -585,7 +590,7 @@ def test_a_read_takes_every_byte_that_has_arrived_not_one(tmp_path):
         assert port.reads == 1, f"{port.reads} reads for {len(stream)} bytes that were all there"
         assert link.recv(0.01) is None and port.cycles == [(0, 1846)]
         uart.peer.close()  # QEMU gone: one clear error, not a silent hang or a busy loop
-        with pytest.raises(pil.LinkError, match="closed the serial connection"):
+        with pytest.raises(LinkError, match="closed the serial connection"):
             port.read_available(REPLY_TIMEOUT_S)
     finally:
         uart.close()
@@ -613,7 +618,7 @@ def test_counts_stay_paired_with_their_steps_however_the_bytes_arrive(tmp_path, 
     thread = threading.Thread(target=firmware, daemon=True)
     thread.start()
     try:
-        port = pil.CyclePort(uart.port, wire)
+        port = cycle_port.CyclePort(uart.port, wire)
         link = SerialLink(port, {c.can_id & 0xFF: c.can_id for c in wire.by_name.values()})
         torque = wire.by_name["TORQUE"]
         for k in range(steps):
@@ -639,24 +644,25 @@ def test_each_pinned_qemu_claims_a_cpu_of_its_own(tmp_path):
     cpus = sorted(os.sched_getaffinity(0))
     if len(cpus) < 2:
         pytest.skip("one CPU: QEMU is never pinned")
-    held = [pil.claim_cpu(tmp_path) for _ in cpus]
+    held = [cpu_claim.claim_cpu(tmp_path) for _ in cpus]
     assert sorted(cpu for cpu, _ in held) == cpus
-    assert pil.claim_cpu(tmp_path) == (None, None)
+    assert cpu_claim.claim_cpu(tmp_path) == (None, None)
     first_cpu, first_lock = held[0]
     first_lock.close()
-    again = pil.claim_cpu(tmp_path)
+    again = cpu_claim.claim_cpu(tmp_path)
     assert again[0] == first_cpu
     for _, lock in held[1:] + [again]:
         lock.close()
 
 
+@pytest.mark.alone
 def test_qemu_and_all_its_threads_run_on_the_claimed_cpu(built):
     """A started QEMU is pinned, every thread of it, to the CPU it claimed (per-byte UART hand-offs stay on one core)."""
     import os
     if len(os.sched_getaffinity(0)) < 2:
         pytest.skip("one CPU: QEMU is never pinned")
     elfs, wire, _ = built
-    with pil.QemuFirmware(elfs["cortex-m3"], "cortex-m3", wire=wire) as q:
+    with qemu.QemuFirmware(elfs["cortex-m3"], "cortex-m3", wire=wire) as q:
         if q.cpu is None:
             pytest.skip("every CPU is held by another pinned QEMU (tests running in parallel)")
         tasks = list(Path(f"/proc/{q.proc.pid}/task").iterdir())
@@ -676,7 +682,7 @@ def test_a_serial_link_on_a_plain_socket_url_takes_the_whole_burst(tmp_path):
     uart = _Uart()
     try:
         assert serial_link._plain_socket(uart.port) is uart.port._socket  # noqa: SLF001
-        assert serial_link._plain_socket(pil.CyclePort(uart.port, wire)) is None  # it taps what it reads
+        assert serial_link._plain_socket(cycle_port.CyclePort(uart.port, wire)) is None  # it taps what it reads
         assert serial_link._plain_socket(serial.serial_for_url("rfc2217://127.0.0.1:1", do_not_open=True)) is None
         link = SerialLink(uart.port, {c.can_id & 0xFF: c.can_id for c in wire.by_name.values()})
         stream = _answer(wire, 0, 1846, status=True)

@@ -23,7 +23,7 @@ from pipebot.designer import model
 from pipebot.designer.design_file import canonical_json
 from pipebot.designer.firmware_build import Artifacts, build_firmware
 from pipebot.designer.model import RobotParams, rotation
-from pipebot.designer.model_trace import TRACE_MATH, Trace, TraceError, c_function, c_literal
+from pipebot.hil.robot.model_trace import TRACE_MATH, Trace, TraceError, c_function, c_literal
 from pipebot.hil.robot import plant_c
 from pipebot.hil.robot import scenario as scenarios
 from pipebot.hil.robot.plant import HIL_SUBSTEPS, Plant
@@ -57,7 +57,7 @@ def c_derivatives(lib, p: RobotParams, y, tau) -> list[float]:
     return list(out)
 
 
-# RobotParams within the config's and [plant]'s ranges (hil/robot/scenario.py PLANT_BOUNDS,
+# RobotParams within the config's and [plant]'s ranges (hil/contract/scenario_keys.py PLANT_BOUNDS,
 # designer/config.py MAX_FLOW_MPS), the pipe chosen so the arm reaches the wall (from_config's rule).
 @st.composite
 def robots(draw) -> RobotParams:
@@ -202,7 +202,7 @@ def trace_one(fn, n_inputs: int) -> Trace:
 ])
 def test_the_tracer_refuses_what_c_would_not_follow(fn, what):
     """A model edit with no straight-line C form fails the trace loudly, naming the operation."""
-    with pytest.raises(TraceError, match="pipebot.designer.model_trace") as err:
+    with pytest.raises(TraceError, match="pipebot.hil.robot.model_trace") as err:
         trace_one(fn, 1)
     assert what in str(err.value)
 
@@ -263,7 +263,7 @@ def test_the_generated_files_say_what_made_them_and_compile_clean(tmp_path):
     c_path, h_path = plant_c.write_plant_source(tmp_path)
     c_text, h_text = c_path.read_text(), h_path.read_text()
     for text in (c_text, h_text):
-        assert "generated from designer/model.py by designer/model_trace.py, do not edit" in text
+        assert "generated from designer/model.py by hil/robot/model_trace.py, do not edit" in text
         assert "Scaling" in text and "Overflow" in text
     for decl in ("void pb_plant_substep(const double *params, double y[6], const double tau[3], double h);",
                  "void pb_plant_period(const double *params, double y[6], const double tau[3], double dt, "

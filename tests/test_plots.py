@@ -25,12 +25,12 @@ def built(tmp_path_factory, paper_design):
 @pytest.fixture(scope="module")
 def arrays(built, paper_design, tmp_path_factory):
     """A short sil run's trajectory (0.3 s of paper-3), as fig4 receives it."""
-    from pipebot.hil.runners.reproduce import _arrays
+    from pipebot.hil.runners.run_folders import run_arrays
 
     sc = replace(scenarios.load("paper-3"), duration_s=0.3)
     folder = tmp_path_factory.mktemp("run")
     run(paper_design.doc, sc, built[1], TransportOptions("sil"), folder, plot=False)
-    return _arrays(folder)
+    return run_arrays(folder)
 
 
 def test_the_figure_process_draws_the_same_png_as_this_process(arrays, tmp_path):

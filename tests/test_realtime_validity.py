@@ -48,6 +48,7 @@ def built(paper_design, tmp_path_factory):
 
 
 @pytest.mark.skipif(shutil.which("taskset") is None, reason="taskset (util-linux) is not installed")
+@pytest.mark.alone
 def test_a_realtime_run_on_a_loaded_cpu_is_reported_not_valid_with_exit_3(built, tmp_path):
     hogs = [subprocess.Popen(["taskset", "-c", "0", sys.executable, "-c", "while True: pass"]) for _ in range(2)]
     try:

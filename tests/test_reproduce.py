@@ -9,7 +9,8 @@ import pytest
 
 import markdown_tables
 from chromium import assert_renders, table as page_table
-from pipebot.hil.results.report import SuiteRun, junit_suite, md_row
+from pipebot.hil.results.markdown_table import md_row
+from pipebot.hil.results.result_files import SuiteRun, junit_suite
 from pipebot.hil.results.claims_table import TABLE_WIDTH, table_lines
 from pipebot import cli
 
@@ -234,8 +235,8 @@ def test_unknown_transport_is_one_line(capsys, tmp_path):
 def test_a_run_that_stops_raises_its_error_here_with_one_or_two_jobs(paper_design, tmp_path, jobs):
     """A worker's exception reaches the caller as itself (the CLI prints it as one line), not as a pool error."""
     from pipebot.designer.firmware_build import build_firmware
-    from pipebot.hil.runners.lockstep import HashMismatch
-    from pipebot.hil.runners.reproduce import RunPool
+    from pipebot.hil.contract.run_errors import HashMismatch
+    from pipebot.hil.runners.run_pool import RunPool
 
     art = build_firmware(paper_design.doc, tmp_path / "build", "gcc")
     other = dict(paper_design.doc, design_hash="0" * 64)  # the firmware was built from another design

@@ -127,6 +127,7 @@ def one_line(stderr: str) -> str:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP], ids=lambda s: s.name)
+@pytest.mark.alone
 def test_a_stop_signal_stops_the_firmware_writes_the_run_and_exits_128_plus_the_signal(built, tmp_path, sig):
     out = tmp_path / "run"
     proc = start_hil(built, out, "--transport", "serial", "--scenario", str(built[0] / "long.toml"))

@@ -211,9 +211,9 @@ def port_under_test(request, art, paper_design, tmp_path_factory):
             p.close()
         return
     from pipebot.common.errors import UserError
-    from pipebot.hil.links import pil
+    from pipebot.hil.links.pil import qemu
 
-    for tool in ("arm-none-eabi-gcc", pil.QEMU):
+    for tool in ("arm-none-eabi-gcc", qemu.QEMU):
         if hostfw.shutil.which(tool) is None:
             pytest.skip(f"{tool} is not installed")
     root = tmp_path_factory.mktemp("cm3")
@@ -221,7 +221,7 @@ def port_under_test(request, art, paper_design, tmp_path_factory):
         elf = build_firmware(paper_design.doc, root, target="cortex-m3").elf
     except UserError as exc:
         raise AssertionError(f"the cortex-m3 build failed: {exc}") from None
-    with pil.QemuFirmware(elf, "cortex-m3") as q:
+    with qemu.QemuFirmware(elf, "cortex-m3") as q:
         yield Frames(q.port, root / "generated" / "pipebot.dbc")
 
 
@@ -307,6 +307,7 @@ def _realtime_stop(art, stream: str, period_s: float) -> tuple[float, int] | Non
 
 
 @pytest.mark.parametrize("stream, want", [("IMU", IMU_TIMEOUT), ("WHEELS", WHEELS_TIMEOUT)])
+@pytest.mark.alone
 def test_a_stopped_stream_gives_zero_torque_within_a_bound_in_realtime(art, paper_design, n_watchdog, stream,
                                                                        want, capsys):
     period = 1.0 / paper_design.doc["sampled"]["rate_hz"]

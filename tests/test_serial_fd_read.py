@@ -13,7 +13,7 @@ import time
 import pytest
 import serial
 
-from pipebot.hil.links.link import LinkError
+from pipebot.hil.contract.run_errors import LinkError
 from pipebot.hil.links.serial_link import _posix_fd, read_available
 
 
@@ -42,6 +42,7 @@ def test_the_fast_path_is_taken_and_returns_every_byte_that_arrived(pair):
     assert got == data
 
 
+@pytest.mark.alone
 def test_nothing_there_is_empty_within_the_timeout(pair):
     _, port = pair
     t0 = time.monotonic()
@@ -50,6 +51,7 @@ def test_nothing_there_is_empty_within_the_timeout(pair):
     assert read_available(port, 0.0) == b""
 
 
+@pytest.mark.alone
 def test_a_byte_written_while_waiting_ends_the_wait(pair):
     master, port = pair
     import threading

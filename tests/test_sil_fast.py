@@ -19,7 +19,8 @@ from pipebot.hil.links.wire_codec import Wire
 from pipebot.hil.results.recorder import Recorder
 from pipebot.hil.robot import scenario as scenarios
 from pipebot.hil.robot.sensors import EncoderSettings, ImuSettings, SensorSettings
-from pipebot.hil.runners.lockstep import HashMismatch, RunOutcome
+from pipebot.hil.contract.run_errors import HashMismatch
+from pipebot.hil.contract.outcome import RunOutcome
 from pipebot.hil.runners.session import TransportOptions, run
 from pipebot.hil.runners.sil_fast import run_sil_batch
 

@@ -1,26 +1,34 @@
 """The specialised step's plan (designer/step_plan.py): widths follow proven bounds, and no input breaks one.
 
 The plan is a proof (sums of magnitudes); these tests hold it against an
-adversary: the plan's own arithmetic (step_plan.evaluate, the order and the
-biased shifts of the generated C) run on random states (hypothesis), on every
-combination of input extremes from the ends of the state, and on inputs that
-swing between the ends of their words every step, must give
-designer/bittrue.py's torques and memory and never exceed a recorded bound.
-An understated bound is caught. Every design variant of tests/variants.py.
+adversary: the one integer evaluator of the step (designer/bittrue.py),
+tracing every intermediate under the plan's names as the generated C
+evaluates it (its order, its mirrored column sums, its biased shifts), run
+on random states (hypothesis), on every combination of input extremes from
+the ends of the state, and on inputs that swing between the ends of their
+words every step, must never exceed a recorded bound. The same extremes and
+swings go through both C steps (the reference pb_ctrl_step_q and the
+generated pb_ctrl_step_design_q, in each design's SIL library), which must
+give the evaluator's torques and memory. An understated bound, a false
+mirror and a short shift offset are caught. Every design variant of
+tests/variants.py.
 """
 from __future__ import annotations
 
-import copy
 import dataclasses
 import itertools
 import json
+import shutil
 
 import pytest
 from hypothesis import given, settings, strategies as st
 
 import variants
 from pipebot.designer import bittrue, fixedpoint
-from pipebot.designer.step_plan import INT32_MAX, StepPlan, evaluate, plan
+from pipebot.designer.firmware_build import build_firmware
+from pipebot.designer.step_bounds import INT32_MAX
+from pipebot.designer.step_plan import StepPlan, plan
+from pipebot.hil.links.sil_library import SilController, load_library
 
 STATES = ("phi", "phidot", "psi", "psidot")
 NAMES = list(variants.VARIANTS)
@@ -32,22 +40,45 @@ def case(request):
     return d, plan(d.fixed)
 
 
+class CSteps:
+    """The reference C step and the generated step of one design's SIL library, side by side."""
+
+    def __init__(self, lib) -> None:
+        self.lib = lib
+        self.reset()
+
+    def reset(self) -> None:
+        """Both controllers fresh from pb_ctrl_init_q (unprimed, memory zero)."""
+        self.steps = [SilController(self.lib), SilController(self.lib, step="design")]
+
+    def load(self, memory) -> None:
+        for c in self.steps:
+            for i, w in enumerate(memory):
+                c.set_wheel(i, *w)
+
+    def step(self, x, omega, v_ref) -> tuple[list[int], list[tuple[int, ...]]]:
+        """One step of both; they must agree on torques, memory and flags. Returns (torques, memory)."""
+        got = [(c.step(x, omega, v_ref), [c.get_wheel(i) for i in range(3)], c.flags) for c in self.steps]
+        assert got[0] == got[1], "the generated step differs from pb_ctrl_step_q (torques, memory or flags)"
+        return got[0][0], got[0][1]
+
+
+@pytest.fixture(scope="module")
+def c_steps(case, tmp_path_factory):
+    """Both C steps of the case's design (its own SIL library)."""
+    if shutil.which("gcc") is None or shutil.which("make") is None:
+        pytest.skip("gcc and make are needed to build the SIL library")
+    d, _ = case
+    art = build_firmware(d.doc, tmp_path_factory.mktemp("sil"), "gcc", targets=("sil",))
+    return CSteps(load_library(art.sil_library))
+
+
 def _state(wheels) -> bittrue.ControllerState:
     return bittrue.ControllerState([bittrue.WheelState(*w) for w in wheels], primed=True)
 
 
 def _memory(s: bittrue.ControllerState) -> list[tuple[int, ...]]:
     return [(w.integ, w.deriv, w.omega_prev, w.v_ref_prev, w.sat_prev) for w in s.wheels]
-
-
-def step_both(d, pl: StepPlan, x, omega, v_ref, state: bittrue.ControllerState, trace: dict[str, int]) -> list[int]:
-    """One step of bittrue and of the plan from the same state; they must agree. Returns the torques."""
-    twin = copy.deepcopy(state)
-    expected = bittrue.step(d.fixed, state, list(x), list(omega), v_ref)
-    got = evaluate(pl, d.fixed, twin, list(x), list(omega), v_ref, trace)
-    assert got == expected, (x, omega, v_ref)
-    assert _memory(twin) == _memory(state)
-    return got
 
 
 def assert_within(pl: StepPlan, trace: dict[str, int]) -> None:
@@ -73,12 +104,12 @@ def inputs_and_state(fx):
 @pytest.mark.parametrize("name", NAMES)
 @settings(max_examples=400, deadline=None)
 @given(data=st.data())
-def test_random_states_match_bittrue_within_every_bound(name, data):
+def test_random_states_stay_within_every_bound(name, data):
     d = variants.design(name)
     pl = plan(d.fixed)
     x, omega, v_ref, wheels = data.draw(inputs_and_state(d.fixed))
     trace: dict[str, int] = {}
-    step_both(d, pl, x, omega, v_ref, _state(wheels), trace)
+    bittrue.step(d.fixed, _state(wheels), list(x), list(omega), v_ref, trace, pl)
     assert_within(pl, trace)
 
 
@@ -86,19 +117,43 @@ def _ends(fmt):
     return (fmt.raw_min, 0, fmt.raw_max)
 
 
-def test_every_extreme_combination_from_the_ends_of_the_state(case):
-    d, pl = case
-    fx = d.fixed
+def extreme_cases(fx):
+    """Every input at min, 0 or max (omega[2] = omega[0]) from four memories at the ends of the state.
+
+    Yields (x, omega, v_ref, memory of the three wheels).
+    """
     f = fx.formats
     il, dl = fx.pid["i_limit"], fx.pid["d_limit"]
     memories = [(0, 0, 0, 0, 0), (il, dl, f["omega"].raw_min, f["v_ref"].raw_min, 1),
                 (-il, -dl, f["omega"].raw_max, f["v_ref"].raw_max, -1), (il, -dl, 0, 0, 0)]
-    trace: dict[str, int] = {}
     for combo in itertools.product(*(_ends(f[n]) for n in STATES), _ends(f["omega"]), _ends(f["omega"]),
                                    _ends(f["v_ref"])):
-        x, omega, v_ref = combo[:4], [combo[4], combo[5], combo[4]], combo[6]
         for mem in memories:
-            step_both(d, pl, x, omega, v_ref, _state([mem] * 3), trace)
+            yield list(combo[:4]), [combo[4], combo[5], combo[4]], combo[6], [mem] * 3
+
+
+def swinging_runs(fx):
+    """Eight runs of 300 steps from reset whose inputs swing between the ends of their words every step.
+
+    As tests/test_fixedpoint.py pumps the filter and the integrator. Yields each run's list of (x, omega, v_ref).
+    """
+    f = fx.formats
+    for pattern in itertools.product((0, 1), repeat=3):
+        run = []
+        for k in range(300):
+            flip = k % 2
+            ends = [(f[n].raw_min, f[n].raw_max)[(b + flip) % 2] for n, b in zip(STATES, pattern + (1,))]
+            omega = [(f["omega"].raw_min, f["omega"].raw_max)[(pattern[0] + flip) % 2]] * 3
+            v_ref = (f["v_ref"].raw_min, f["v_ref"].raw_max)[(pattern[1] + flip + 1) % 2]
+            run.append((ends, omega, v_ref))
+        yield run
+
+
+def test_every_extreme_combination_from_the_ends_of_the_state_stays_within_every_bound(case):
+    d, pl = case
+    trace: dict[str, int] = {}
+    for x, omega, v_ref, memory in extreme_cases(d.fixed):
+        bittrue.step(d.fixed, _state(memory), x, omega, v_ref, trace, pl)
     assert_within(pl, trace)
     # the extremes reach the bounds that are sums of input ends, but for the one LSB by which
     # the positive end of a word is shorter than the negative one (2^(ws-1) - 1 against -2^(ws-1))
@@ -108,20 +163,34 @@ def test_every_extreme_combination_from_the_ends_of_the_state(case):
 
 
 def test_inputs_swinging_between_the_ends_every_step_stay_inside(case):
-    """As tests/test_fixedpoint.py pumps the filter and the integrator, from reset, on the plan's arithmetic."""
     d, pl = case
-    f = d.fixed.formats
     trace: dict[str, int] = {}
-    for pattern in itertools.product((0, 1), repeat=3):
+    for run in swinging_runs(d.fixed):
         s = bittrue.ControllerState()
-        for k in range(300):
-            flip = k % 2
-            ends = [(f[n].raw_min, f[n].raw_max)[(b + flip) % 2] for n, b in zip(STATES, pattern + (1,))]
-            omega = [(f["omega"].raw_min, f["omega"].raw_max)[(pattern[0] + flip) % 2]] * 3
-            v_ref = (f["v_ref"].raw_min, f["v_ref"].raw_max)[(pattern[1] + flip + 1) % 2]
-            step_both(d, pl, ends, omega, v_ref, s, trace)
+        for x, omega, v_ref in run:
+            bittrue.step(d.fixed, s, x, omega, v_ref, trace, pl)
     assert_within(pl, trace)
     assert trace["w1.total"] > pl.quantities["w1.total"].bound / 4  # the bound is not vacuous
+
+
+def test_the_extremes_and_the_swings_give_both_c_steps_the_evaluators_bits(case, c_steps):
+    """The adversary's inputs through pb_ctrl_step_q and pb_ctrl_step_design_q: the evaluator's torques and memory."""
+    d, _ = case
+    fx = d.fixed
+    n = 0
+    for x, omega, v_ref, memory in extreme_cases(fx):
+        c_steps.load(memory)
+        state = _state(memory)
+        expected = bittrue.step(fx, state, x, omega, v_ref)
+        assert c_steps.step(x, omega, v_ref) == (expected, _memory(state)), (x, omega, v_ref, memory)
+        n += 1
+    assert n == 3 ** 7 * 4
+    for run in swinging_runs(fx):
+        c_steps.reset()
+        state = bittrue.ControllerState()
+        for k, (x, omega, v_ref) in enumerate(run):
+            expected = bittrue.step(fx, state, x, omega, v_ref)
+            assert c_steps.step(x, omega, v_ref) == (expected, _memory(state)), k
 
 
 def test_an_understated_bound_is_caught(paper_design):
@@ -131,9 +200,28 @@ def test_an_understated_bound_is_caught(paper_design):
     f = paper_design.fixed.formats
     trace: dict[str, int] = {}
     x = [f["phi"].raw_max, f["phidot"].raw_max, f["psi"].raw_min, f["psidot"].raw_min]
-    step_both(paper_design, liar, x, [0, 0, 0], 0, bittrue.ControllerState(), trace)
+    bittrue.step(paper_design.fixed, bittrue.ControllerState(), x, [0, 0, 0], 0, trace, liar)
     with pytest.raises(AssertionError):
         assert_within(liar, trace)
+
+
+def test_a_false_mirror_and_a_short_shift_offset_are_caught(paper_design):
+    """The plan's two identities, checked by the trace on every value: L_3 = same - opposite, and the biased shift."""
+    fx = paper_design.fixed
+    pl = plan(fx)
+    f = fx.formats
+    x = [f["phi"].raw_max, f["phidot"].raw_max, f["psi"].raw_min, f["psidot"].raw_min]
+    bittrue.step(fx, bittrue.ControllerState(), x, [0, 0, 0], 0, {}, pl)  # the true plan passes
+    false_mirror = dataclasses.replace(pl, mirrors={2: {"from": 1, "same": [0, 1, 2, 3], "opposite": []}})
+    with pytest.raises(AssertionError, match="w2.L"):
+        bittrue.step(fx, bittrue.ControllerState(), x, [0, 0, 0], 0, {}, false_mirror)
+    short = dataclasses.replace(pl, out_offset_log2=pl.out_shift)
+    with pytest.raises(AssertionError, match="offset"):
+        bittrue.step(fx, bittrue.ControllerState(), x, [0, 0, 0], 0, {}, short)
+    wrong_half = dataclasses.replace(pl, half_out=0)  # floor where the design rounds to nearest
+    with pytest.raises(AssertionError, match="biased shift"):
+        for v in range(-40, 40):  # some output lands on the half that nearest rounds up
+            bittrue.step(fx, bittrue.ControllerState(), [v, 0, 0, 0], [0, 0, 0], 0, {}, wrong_half)
 
 
 # ---- the proof's structure ------------------------------------------------------

@@ -13,7 +13,7 @@ import pytest
 from pipebot.hil.results.metrics import METRICS
 from pipebot.hil.robot import scenario
 from pipebot.hil.runners import float_model
-from pipebot.hil.sweep import spec as specs
+from pipebot.hil.sweep import spec_files as specs
 from pipebot import cli
 
 SPEC = """

@@ -9,7 +9,7 @@ import time
 import pyarrow.parquet as pq
 import pytest
 
-from pipebot.hil.sweep import spec as specs
+from pipebot.hil.sweep import spec_files as specs
 from pipebot.hil.sweep.runner import run_sweep
 
 distributed = pytest.importorskip("distributed")

@@ -1,4 +1,4 @@
-"""The scenario's [plant] table and `pipebot hil --set` (hil/robot/scenario.py, pipebot/commands/hil.py)."""
+"""The scenario's [plant] table and `pipebot hil --set` (hil/contract/scenario_schema.py, hil/robot/scenario.py)."""
 from __future__ import annotations
 
 import dataclasses
@@ -24,7 +24,7 @@ def test_plant_overrides_the_true_robot_only(paper_design):
 @pytest.mark.parametrize("over, names", [
     ({"plant.mass_kg": 0.0}, "plant.mass_kg: must be > 0"),
     ({"plant.mass_kg": 1e4}, "plant.mass_kg: must be > 0 and at most 1000"),
-    ({"plant.drag_coefficient": -0.1}, "plant.drag_coefficient: must be >= 0"),
+    ({"plant.drag_coefficient": -0.1}, "plant.drag_coefficient: must be from 0 to 100"),
     ({"plant.mass": 2.0}, "plant.mass: unknown key (did you mean 'mass_kg'?)"),
     ({"plant.mass_kg": "heavy"}, "plant.mass_kg: must be a number"),
     ({"sensors.imu.bias[4]": 0.1}, "sensors.imu.bias has no element 4"),

@@ -1,12 +1,12 @@
-"""SPEC.toml parsing (hil/sweep/spec.py) and the plan it makes (hil/sweep/plan.py)."""
+"""SPEC.toml parsing (hil/contract/sweep_schema.py, hil/sweep/spec_files.py) and its plan (hil/sweep/plan.py)."""
 from __future__ import annotations
 
 import math
 
 import pytest
 
-from pipebot.hil.sweep import plan, spec
-from pipebot.hil.sweep.spec import SpecError
+from pipebot.hil.sweep import plan, spec_files as spec
+from pipebot.hil.contract.sweep_schema import SpecError
 
 BASE = 'name = "t"\nscenario = "paper-3"\n'
 
@@ -20,7 +20,7 @@ def parse(text: str) -> spec.Spec:
     ('[[grid]]\nkey = "config.pipe.diameter"\nvalues = [0.3]\n', "grid[0].key: unknown key path"),
     ('[[grid]]\nkey = "initial.phi_deg"\nvalues = [1.0]\n', "grid[0].key: a key path starts with scenario."),
     ('[[grid]]\nkey = "scenario.initial.phi_deg"\nlinspace = [0.0, 1.0, 0]\n', "grid[0].linspace: count"),
-    ('[[grid]]\nkey = "scenario.initial.phi_deg"\nlinspace = [0.0, 1e300, 3]\n', "grid[0].linspace: must be a finite"),
+    ('[[grid]]\nkey = "scenario.initial.phi_deg"\nlinspace = [0.0, 1e300, 3]\n', "grid[0].linspace: must be from -1e+09 to 1e+09"),
     ('[[grid]]\nkey = "scenario.initial.phi_deg"\n', "grid[0]: give linspace"),
     ('[[grid]]\nkey = "scenario.initial.phi_deg[1]"\nvalues = [1.0]\n', "grid[0].key: unknown key path"),
     ('[monte_carlo]\ndraws = 2000000\n', "monte_carlo.draws: must be an integer from 1 to 1000000"),
@@ -119,7 +119,7 @@ def test_draws_follow_their_distributions():
 def test_a_value_the_scenario_refuses_names_the_run_and_the_key():
     with pytest.raises(SpecError) as info:
         plan.make_plan(parse('[[grid]]\nkey = "scenario.initial.phi_deg"\nvalues = [10.0, 500.0]\n'))
-    assert "run r0001 (scenario.initial.phi_deg=500.0)" in str(info.value) and "initial.phi_deg: must be within" in str(info.value)
+    assert "run r0001 (scenario.initial.phi_deg=500.0)" in str(info.value) and "initial.phi_deg: must be from -180 to 180" in str(info.value)
     with pytest.raises(SpecError, match="plant.diameter_m: an arm of 0.17 m"):
         plan.make_plan(parse('[[grid]]\nkey = "scenario.plant.diameter_m"\nvalues = [0.5]\n'))
 

@@ -18,11 +18,17 @@ In CI (``CI`` set) a missing user-mode-linux is a failure, never a skip.
 """
 from __future__ import annotations
 
+import ast
+import importlib.util
 import os
 import re
 import shlex
+import shutil
+import stat
 import subprocess
 import sys
+import tempfile
+import tomllib
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -148,6 +154,15 @@ def test_a_full_size_setregset_goes_through_the_shim_unchanged(setregset):
 
 # ---- the SocketCAN tests, inside ---------------------------------------------------
 
+def test_the_box_users_xdists_controller_looks_for_are_the_tests_that_take_the_fixture():
+    """conftest.py starts the box in xdist's controller when a collected id is one of box_session.USERS."""
+    here = Path(__file__)
+    takers = {f"tests/{here.name}::{f.name}" for f in ast.parse(here.read_text()).body
+              if isinstance(f, ast.FunctionDef) and f.name.startswith("test_")
+              and box_session_mod.USES_IT in [a.arg for a in f.args.args]}
+    assert takers == box_session_mod.USERS
+
+
 def test_socketcan_files_are_the_ones_with_the_marker():
     uses = re.compile(r"^(@pytest\.mark\.socketcan|pytestmark = pytest\.mark\.socketcan)", re.M)
     marked = sorted(f"tests/{p.name}" for p in (ctools.REPO / "tests").glob("test_*.py") if uses.search(p.read_text()))
@@ -166,8 +181,9 @@ def _socketcan_test_ids() -> set[str]:
 
 @pytest.fixture(scope="module")
 def box_session(uml, request, paper_design):
-    """The box's two pytest sessions (tests/box_session.py): started by conftest.py after collection, or here."""
-    started = request.config.stash.get(box_session_mod.KEY, None)
+    """The box's two pytest sessions (tests/box_session.py): started by conftest.py (under xdist by the
+    controller, for every worker), or here when this file runs alone."""
+    started = box_session_mod.for_this_process(request.config)
     if started is None:
         started = box_session_mod.BoxSession(paper_design)
         request.config.stash[box_session_mod.KEY] = started
@@ -210,11 +226,69 @@ def test_the_users_examples_pass_over_socketcan_inside_the_box(box_session):
         assert skipped is None or "vcan0" not in (skipped.get("message") or ""), skipped.get("message")
 
 
-def test_where_the_kernel_has_socketcan_it_makes_the_interface_or_says_what_to_run_as_root(uml, tmp_path):
-    """Inside the box the kernel has SocketCAN: there ``pipebot vcan`` takes its native path, as on a user's machine."""
+def _open_to_all(path: Path, need: int) -> bool:
+    """Whether every user may reach ``path`` (each folder above it searchable by others) and has ``need`` on it."""
+    path = path.resolve()
+    return path.stat().st_mode & need == need and all(p.stat().st_mode & stat.S_IXOTH for p in path.parents)
+
+
+def _interpreter_for_all() -> Path | None:
+    """A Python of at least 3.11 that every user can run with its standard library: this one's base, else the
+    system's (this one may live under a home folder no other user may enter, as pyenv's does)."""
+    here = Path(sys.base_prefix) / "bin" / f"python{sys.version_info.major}.{sys.version_info.minor}"
+    for python in (here, Path("/usr/bin/python3")):
+        if not python.is_file() or not _open_to_all(python, stat.S_IXOTH):
+            continue
+        said = subprocess.run([str(python), "-I", "-c", "import sys, sysconfig; "
+                               "print(sys.version_info >= (3, 11), sysconfig.get_path('stdlib'))"],
+                              capture_output=True, text=True, timeout=60, check=False).stdout.split()
+        if said[:1] == ["True"] and _open_to_all(Path(said[1]), stat.S_IROTH | stat.S_IXOTH):
+            return python
+    return None
+
+
+@pytest.fixture
+def readable_pipebot():
+    """(an interpreter, a folder holding pipebot's packages) that every user can read, wherever the checkout is.
+
+    The checkout and its virtual environment may sit where no other user can enter (a ``mktemp -d``
+    folder is 0700, as is many a home folder), so user ``nobody`` could import nothing from there. This
+    copies the packages as this interpreter imports them (an install or the checkout's folders: the
+    same files) into a fresh folder under /tmp that it opens to all, beside an interpreter every user can
+    run (``pipebot vcan`` imports nothing outside the standard library: tests/test_import_budget.py).
+    """
+    python = _interpreter_for_all()
+    if python is None:
+        ctools.require_or_skip("no Python 3.11 that every user can run (this one's base or /usr/bin/python3)")
+    assert _open_to_all(Path("/tmp"), stat.S_IXOTH), "/tmp is not open to other users"
+    dest = Path(tempfile.mkdtemp(prefix="pipebot-for-nobody-", dir="/tmp"))
+    try:
+        setup = tomllib.loads((ctools.REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
+        for name in sorted(p for p in setup["packages"] if p.count(".") <= 1):  # pipebot and its top folders
+            spec = importlib.util.find_spec(name)
+            assert spec is not None and spec.submodule_search_locations, name
+            shutil.copytree(spec.submodule_search_locations[0], dest.joinpath(*name.split(".")), dirs_exist_ok=True,
+                            ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        for path in (dest, *dest.rglob("*")):
+            path.chmod(0o755 if path.is_dir() else 0o644)
+        yield python, dest
+    finally:
+        shutil.rmtree(dest, ignore_errors=True)
+
+
+def test_where_the_kernel_has_socketcan_it_makes_the_interface_or_says_what_to_run_as_root(uml, tmp_path,
+                                                                                          readable_pipebot):
+    """Inside the box the kernel has SocketCAN: there ``pipebot vcan`` takes its native path, as on a user's machine.
+
+    As root it makes the interface; as user ``nobody`` (pipebot from a folder every user can read:
+    ``readable_pipebot``) it says what to run as root, and exits 2.
+    """
+    base, readable = readable_pipebot
     me = [sys.executable, "-m", "pipebot", "vcan"]
+    nobody = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", str(base), "-m", "pipebot", "vcan"]
     script = (f"{shlex.join(me)} --channel vcan7 -- ip -br link show vcan7; echo \"root: $?\"; "
-              f"setpriv --reuid=65534 --regid=65534 --clear-groups {shlex.join(me)} --channel vcan8 -- true; "
+              f"cd {shlex.quote(str(readable))} && PYTHONPATH={shlex.quote(str(readable))} "
+              f"{shlex.join(nobody)} --channel vcan8 -- true; "
               "echo \"nobody: $?\"; ip link show vcan8 >/dev/null 2>&1 || echo 'vcan8 absent'")
     proc = pipebot_vcan("--", "sh", "-c", script, cwd=ctools.REPO,
                         env={**os.environ, "PYTHONDONTWRITEBYTECODE": "1", "HOME": str(tmp_path)})

@@ -4,7 +4,7 @@ For the images that speak the line console of
 firmware/ports/cortex-m-selftest/pb_cmst_console.h: the self-test
 (tests/test_cortex_m_selftest.py) and the CMSIS-DSP comparison image
 (benchmarks/bench_cmsis_compare.py). Not the product image, whose UART
-carries frames (hil/links/pil.py).
+carries frames (hil/links/pil/).
 
 QEMU runs ``-M mps2-an385`` (Cortex-M3) or ``mps2-an386`` (Cortex-M4) with
 ``-serial stdio`` on this process's pipes and ``-icount shift=7``, so that

@@ -122,7 +122,7 @@ void pb_ctrl_step_design_q(pb_ctrl_q_t *S, const int16_t x[PB_STATES], const int
                            int16_t v_ref, int16_t tau[PB_WHEELS]);
 
 /*
- * The step the application calls (pb_app.c): the specialised one by
+ * The step the application calls (app/pb_app_period.c): the specialised one by
  * default, the generic pb_ctrl_step_q() when PB_CTRL_GENERIC is defined
  * (`make CTRL=generic`). Both are always built; the generic one stays the
  * reference and serves coefficients loaded at run time.

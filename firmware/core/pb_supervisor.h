@@ -2,11 +2,11 @@
  * pb_supervisor.h - the safety state machine of the firmware: when the
  * controller may drive the wheels, and why not.
  *
- * Pure: no I/O, no clock. The application (pb_app.c) calls pb_sup_period()
+ * Pure: no I/O, no clock. The application (firmware/app) calls pb_sup_period()
  * once per control period with what it received in that period, and the
  * event functions when something happens between periods. The state and
  * reason values are those of the STATUS message's value tables (STATE,
- * REASON in pipebot.dbc); pb_app.c checks that at compile time.
+ * REASON in pipebot.dbc); app/pb_app_period.c checks that at compile time.
  *
  * N = the watchdog_periods given to pb_sup_init (PB_WATCHDOG_PERIODS).
  * "imu stale" = consecutive periods, this one included, without a fresh IMU;

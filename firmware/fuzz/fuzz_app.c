@@ -1,6 +1,6 @@
 /*
  * fuzz_app.c - the generated message decoders ($(GEN)/pb_messages.c) and the
- * application that consumes them (core/pb_app.c), one application instance
+ * application that consumes them (app/), one application instance
  * kept across all the events of one input.
  *
  * Input: byte 0 picks the run mode (bit 0: realtime); then events, each an

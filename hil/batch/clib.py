@@ -1,6 +1,6 @@
-"""The batched engine's C library (firmware/ports/sil/pb_sil_batch.h) through ctypes.
+"""The batched engine's C library (hil/batch/c/pb_sil_batch.h) through ctypes.
 
-:func:`batch_library` builds it (cached by make, like the SIL library) or loads
+:func:`batch_library` builds it (hil/batch/build.py; cached by make, like the SIL library) or loads
 a built one, and checks that this module's mirrors of the C structs have the
 library's sizes and field offsets (``pb_batch_layout``), so a struct changed
 on one side only is refused at load, not misread at run time.
@@ -20,9 +20,9 @@ import numpy as np
 
 from pipebot.designer.design_file import short_hash
 from pipebot.common.errors import UserError
-from pipebot.designer.firmware_build import Artifacts, build_batch_library
+from pipebot.designer.firmware_build import Artifacts
+from pipebot.hil.batch.build import build_batch_library
 
-LIBRARY = "libpipebot_batch.so"
 BUILD_LOCK_TIMEOUT_S = 330.0
 """Longest wait for another process's build of the same folder (make itself is bounded at 300 s)."""
 PLANT_FOLDER = "batch-plant"

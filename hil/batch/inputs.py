@@ -1,6 +1,6 @@
 """What the batched engine's C loop reads: per design, per robot, per block of steps.
 
-Each value is made here exactly as the single run makes it (hil/runners/lockstep.py
+Each value is made here exactly as the single run makes it (hil/runners/rig.py
 ``rig``, hil/robot/sensors.py ``Sensors``), so the C loop starts from the same
 numbers:
 
@@ -195,7 +195,7 @@ def robot_inputs(base: RobotParams, scenarios: Sequence[Scenario], const: Design
             raise BatchInputError(f"{sc.name}: {exc}") from None
         segments = setpoint_segments(sc, ts, n_steps, const.setpoint)
         imu_row = enc_row = -1
-        # Noise is drawn only where some std is > 0 (pb_sil_batch.c shows why a zero std needs no draw); the
+        # Noise is drawn only where some std is > 0 (pb_sil_batch_sensors.c shows why a zero std needs no draw); the
         # two generators are independent, so skipping one does not shift the other.
         if any(v > 0 for v in std) or enc_std > 0:
             imu_seed, enc_seed = np.random.SeedSequence(sc.sensors.seed).spawn(2)  # as Sensors.__init__

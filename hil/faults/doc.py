@@ -23,7 +23,7 @@ EXPLAINED = """\
 
 ## How a fault acts
 
-A scenario declares `[[faults]]` (hil/faults/spec.py has every key and bound); they act between the plant
+A scenario declares `[[faults]]` (hil/contract/fault_schema.py has every key and bound); they act between the plant
 and the firmware in the lockstep runner (hil/faults/injector.py), the same way on every transport:
 
 - **sensors** (hil/faults/sensor_faults.py): `silent` (the IMU or WHEELS message is not sent), `stuck`

@@ -22,7 +22,7 @@ from typing import Any
 
 from pipebot.common.errors import UserError
 from pipebot.hil.links.firmware_proc import FirmwareProcess
-from pipebot.hil.links.link import Link
+from pipebot.hil.contract.port import Link
 from pipebot.hil.links.sil_library import SilApp, load_library
 
 KILL_WAIT_S = 2.0
@@ -119,7 +119,7 @@ class FarEnd:
             assert link is not None
             return link
         if t == "pil":
-            from pipebot.hil.links.pil import QemuFirmware
+            from pipebot.hil.links.pil.qemu import QemuFirmware
             from pipebot.hil.links.serial_link import SerialLink
 
             qemu = self._stack.enter_context(QemuFirmware(self.art.elf, self.opts.core, mode=self.opts.mode,

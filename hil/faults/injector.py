@@ -1,9 +1,9 @@
-"""The fault layer the lockstep runner steps through, between its encoder and the link.
+"""The fault layer: the port (hil/contract/port.py) a fault scenario's lockstep run steps through.
 
-Per step k (:meth:`Injector.exchange`):
+Per step k (:meth:`Injector.exchange`), from the step's raw set-point and sensor readings:
 
-1. the sensor faults change or remove step k's IMU and WHEELS
-   (:mod:`hil.faults.sensor_faults`);
+1. the step's messages are built (:func:`hil.contract.step_messages.step_messages`), and the
+   sensor faults change or remove its IMU and WHEELS (:mod:`hil.faults.sensor_faults`);
 2. a ``kill`` or ``restart`` whose time has come stops or starts the firmware
    (:mod:`hil.faults.firmware_faults`; a restarted firmware is primed by
    the same handshake as at the start of the run);
@@ -12,7 +12,10 @@ Per step k (:meth:`Injector.exchange`):
    link and given to the firmware's model (:mod:`hil.faults.shadow`);
 4. the model says what the firmware answers; the runner reads exactly that
    (bounded), so a step whose clock frame was lost costs no wait;
-5. the from_firmware faults act on what came back, and the runner gets the rest.
+5. the from_firmware faults act on what came back, and the runner gets the rest;
+
+and after the runner acted on the step (:meth:`Injector.book`), what the wheels got is booked for
+the fault metrics (:mod:`hil.faults.fault_metrics`).
 
 Everything is decided from the faults' seeds per step and frame: the torques
 are the same bit for bit on sil, serial, can and pil.
@@ -24,13 +27,16 @@ from typing import Any, Callable
 import numpy as np
 
 from pipebot.designer.wire import REASONS, STATES
-from pipebot.hil.faults import checks
+from pipebot.hil.contract.run_errors import HilError
+from pipebot.hil.contract.outcome import RunOutcome
+from pipebot.hil.contract.port import Link, MessageLog, Msg
+from pipebot.hil.contract.step_messages import clock_message, setpoint_message, step_messages
+from pipebot.hil.contract.waits import ANSWER_TIMEOUT_S
+from pipebot.hil.faults import fault_metrics as checks
 from pipebot.hil.faults.link_faults import ByteStreamModel, Frame, Pipeline
 from pipebot.hil.faults.sensor_faults import SensorFaults
 from pipebot.hil.faults.shadow import Shadow
-from pipebot.hil.links.link import Link, Msg
-from pipebot.hil.results.recorder import Recorder
-from pipebot.hil.runners.lockstep import ANSWER_TIMEOUT_S, HilError, RunOutcome, clock_message, collect
+from pipebot.hil.links.step_frames import collect
 
 
 class Injector:
@@ -46,8 +52,8 @@ class Injector:
         The messages.
     link : Link
         The link the run opened.
-    recorder : Recorder
-        Every frame sent and received is recorded as it goes on or comes off the link.
+    recorder : MessageLog
+        Every frame sent and received is recorded as it goes on or comes off the link (the Recorder).
     far_end : FarEnd
         Kills and restarts the firmware; loads the firmware's model.
     period_s, n_steps : float, int
@@ -58,7 +64,7 @@ class Injector:
         ``rehandshake(link) -> STATUS``: the handshake, for a restarted firmware.
     """
 
-    def __init__(self, doc: dict[str, Any], scenario: Any, wire: Any, link: Link, recorder: Recorder, far_end: Any,
+    def __init__(self, doc: dict[str, Any], scenario: Any, wire: Any, link: Link, recorder: MessageLog, far_end: Any,
                  period_s: float, n_steps: int, v_raw: int, rehandshake: Callable[[Link], dict[str, int]]) -> None:
         if far_end is None:
             raise HilError("a fault scenario needs the run's far end (run it through hil.runners.session.run)")
@@ -79,8 +85,9 @@ class Injector:
         self.rx_bytes = ByteStreamModel(self.ids, self.from_fw.stats, self.from_fw.draws)
         self.tx_bytes.seq = 1  # the handshake's SETPOINT had sequence number 0 (hil/links/serial_link.py)
         self.torque_id = wire.by_name["TORQUE"].can_id
+        self.torque_signals = wire.by_name["TORQUE"].signals
         self.clock_id = wire.by_name[clock_message(wire)].can_id
-        self.setpoint = wire.encode("SETPOINT", {"V_REF": v_raw, "MODE": 0})
+        self.setpoint = wire.encode(*setpoint_message(v_raw))
         self.firmware = [(f, *f.steps(period_s, n_steps)) for f in plan.faults if f.kind in ("kill", "restart")]
         if self.firmware:
             far_end.check_killable()
@@ -114,9 +121,15 @@ class Injector:
                 self.book_.note_restart(k, status)
 
     # --- one step --------------------------------------------------------------
-    def exchange(self, k: int, t: float, msgs: list[tuple[str, dict[str, int]]]) -> tuple[list[Msg], bool]:
-        """Step k through the faults; returns what the runner gets and whether a missing answer is unexplained."""
-        msgs = self.sensors.apply(k, msgs)
+    def exchange(self, k: int, t: float, setpoint: int | None, imu: tuple[int, ...],
+                 omega: tuple[int, ...]) -> tuple[list[Msg], bool]:
+        """Step k through the faults; returns what the runner gets and whether a missing answer is unexplained.
+
+        ``setpoint`` is the raw V_REF when it changed this step (else None), ``imu`` and ``omega`` the
+        sensors' raw readings (hil/contract/port.py).
+        """
+        msgs = [] if setpoint is None else [setpoint_message(setpoint)]
+        msgs = self.sensors.apply(k, msgs + step_messages(self.wire, k, imu, omega))
         frames = [Frame(name, *self.wire.encode(name, raw), step=k) for name, raw in msgs]
         self._firmware_events(k, t)
         if self.shadow is not None:
@@ -194,10 +207,12 @@ class Injector:
         return out
 
     # --- results -------------------------------------------------------------------
-    def book(self, k: int, torque: dict[str, int] | None, tau: np.ndarray, status: dict[str, int],
+    def book(self, k: int, torque: tuple[int, ...] | None, tau: np.ndarray, status: dict[str, int],
              x: Any = None) -> None:
-        """After the runner acted on step k: what the wheels got and the firmware's reported state."""
-        self.book_.step_result(k, torque, tau, STATES[status.get("STATE", 0)] if status else "INIT",
+        """After the runner acted on step k: the TORQUE that answered it (raw, in the wire's signal order),
+        what the wheels got and the firmware's reported state."""
+        answer = None if torque is None else dict(zip(self.torque_signals, torque))
+        self.book_.step_result(k, answer, tau, STATES[status.get("STATE", 0)] if status else "INIT",
                                REASONS[status.get("REASON", 0)] if status else "NONE", x)
 
     def close(self) -> None:
@@ -205,6 +220,6 @@ class Injector:
         self.far_end.close()
 
     def metrics(self, out: RunOutcome) -> dict[str, float | None]:
-        """The fault metrics of the run (hil/faults/checks.py)."""
+        """The fault metrics of the run (hil/faults/fault_metrics.py)."""
         return self.book_.metrics(out, self.to_fw.stats, self.from_fw.stats, self.stats_down)
 

@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from pipebot.hil.faults.spec import Fault
+from pipebot.hil.contract.fault_schema import Fault
 from pipebot.hil.links.framing import FrameParser, encode_frame
 
 
@@ -150,7 +150,9 @@ class Cut(Stage):
         return []
 
 
-class PayloadError(Stage):
+class PayloadBitFlip(Stage):
+    """``payload_error``: bits of a frame's payload flip where no check on the link sees it (the frame stays whole)."""
+
     def one(self, k: int, j: int, fr: Frame) -> list[Frame]:
         data, n = flip_bits(fr.data, self.f.ber, self.draws(self.f, k))
         if n:
@@ -211,7 +213,7 @@ class Delay(Stage):
 
 
 STAGES: dict[str, type[Stage]] = {"drop": Drop, "can_corrupt": Drop, "duplicate": Duplicate, "reorder": Reorder,
-                                  "delay": Delay, "cut": Cut, "payload_error": PayloadError,
+                                  "delay": Delay, "cut": Cut, "payload_error": PayloadBitFlip,
                                   "serial_ber": SerialBer}
 
 

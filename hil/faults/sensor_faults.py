@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from pipebot.hil.faults.spec import SENSORS, Fault
+from pipebot.hil.contract.fault_schema import SENSORS, Fault
 from pipebot.hil.links.wire_codec import Wire
 
 DEFAULT_BEYOND_FACTOR = 1.5

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import ctypes
 
-from pipebot.hil.links.link import Msg
+from pipebot.hil.contract.port import Msg
 from pipebot.hil.links.sil_library import SilApp
 
 

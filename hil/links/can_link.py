@@ -5,7 +5,8 @@ import time
 
 import can
 
-from pipebot.hil.links.link import LinkError, Msg
+from pipebot.hil.contract.run_errors import LinkError
+from pipebot.hil.contract.port import Msg
 
 
 def one_line(exc: BaseException) -> str:

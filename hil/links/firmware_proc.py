@@ -48,7 +48,7 @@ class FirmwareProcess:
         if not self.program.is_file():
             raise FirmwareError(f"{self.program}: no firmware program; run `pipebot build` first")
         # its own session: a Ctrl-C at the terminal reaches the harness only, which stops this program
-        # after the run is written (hil/runners/interrupt.py), instead of both racing to end the run
+        # after the run is written (hil/contract/interrupt.py), instead of both racing to end the run
         self.proc = subprocess.Popen([str(self.program), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      stdin=subprocess.DEVNULL, start_new_session=True)
         self.announced: str | None = None

@@ -3,7 +3,7 @@
 Per control step the wire carries IMU, WHEELS (and SYNC in lockstep, where
 the wire has it) and TORQUE; STATUS every STATUS_EVERY steps and COUNTERS,
 REJECTS (and SEQUENCE, where the wire has it) every COUNTERS_EVERY steps
-(firmware/core/pb_app.c; tests/test_hil_run.py counts what the firmware
+(firmware/app/pb_app_period.c; tests/test_hil_run.py counts what the firmware
 really sends). SETPOINT is rare and not counted.
 
 Classic CAN, 11-bit id, ``n`` data bytes: 44 + 8n bits of frame (SOF to

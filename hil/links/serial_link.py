@@ -10,7 +10,8 @@ from pathlib import Path
 from typing import Callable
 
 from pipebot.hil.links.framing import FrameParser, encode_frame
-from pipebot.hil.links.link import LinkError, Msg
+from pipebot.hil.contract.run_errors import LinkError
+from pipebot.hil.contract.port import Msg
 
 RECV_SIZE = 1 << 16
 """Most bytes taken from a socket in one ``recv``: far more than a step's answer."""
@@ -68,7 +69,7 @@ def read_available(port, timeout: float) -> bytes:
     ``recv`` of everything already there, else one bounded ``select`` and one
     ``recv``. A tty or pty (pyserial's POSIX port) is read the same way on its
     descriptor (:func:`_posix_fd`: no ``port.timeout`` set per read). Any other
-    port (rfc2217://, a wrapper such as :class:`hil.links.pil.CyclePort`) is
+    port (rfc2217://, a wrapper such as :class:`hil.links.pil.cycle_port.CyclePort`) is
     read with ``read(max(1, in_waiting))``.
 
     Parameters
@@ -153,7 +154,7 @@ class SerialLink:
 
     def __init__(self, port, can_id_of_serial: dict[int, int], frame_log: Path | None = None) -> None:
         self._port = port
-        # A wrapper that taps what it reads (hil.links.pil.CyclePort) reads in its own way;
+        # A wrapper that taps what it reads (hil.links.pil.cycle_port.CyclePort) reads in its own way;
         # any other port through read_available (whole bursts on socket://)
         self._read_available = getattr(port, "read_available", None) or (lambda t: read_available(port, t))
         self._ids = can_id_of_serial

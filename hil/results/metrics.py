@@ -1,4 +1,4 @@
-"""Metrics of one run, and the pass/fail checks of a scenario.
+"""Metrics of one run, and the pass/fail checks of a scenario, computed (their names: hil/contract/checks.py).
 
 A trajectory is sampled once per control period: at ``t_k`` the plant state
 (before the command) and the torque command ``tau_k`` held over
@@ -53,61 +53,16 @@ from the first sample):
 from __future__ import annotations
 
 import math
-import operator
 from dataclasses import asdict, dataclass
 from typing import Any, Callable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from pipebot.hil.faults.checks import FAULT_METRICS
+# the vocabulary (names, tolerances, comparisons) is the contract's; importers of it here get the same objects
+from pipebot.hil.contract.checks import CHECK_METRICS, COMPARISONS, METRICS, Check, MetricOptions
 
-_WHEEL = ("initial_Nm", "peak_Nm", "final_mean_Nm", "converge_s", "ripple_pp_Nm", "ripple_dev_Nm")
-
-METRICS: dict[str, str] = {
-    "v_setpoint_mps": "V_d at the end of the run",
-    "v_step_time_s": "time of the last set-point change",
-    "v_rise_time_s": "10-90 % rise time of the last step",
-    "v_time_to_90pct_s": "time from the step to 90 % of it",
-    "v_reach_s": "time from the step to the first entry into the velocity band",
-    "v_settle_s": "time from the step after which v stays in the velocity band",
-    "v_overshoot_pct": "overshoot beyond V_d, % of the step",
-    "v_ss_error_mps": "mean v - V_d over the final part",
-    "v_ss_error_pct": "mean v - V_d over the final part, % of |V_d|",
-    **{f"{a}_{k}": d.replace("@", a) for a in ("phi", "psi") for k, d in (
-        ("settle_s", "time after which |@| stays below the angle tolerance"),
-        ("max_after_deg", "max |@| from after_s on, deg"),
-        ("peak_deg", "max |@|, deg"),
-        ("ss_deg", "mean @ over the final part, deg"))},
-    **{f"tau{i}_{k}": f"wheel {i}: {k}" for i in (1, 2, 3) for k in _WHEEL},
-    "tau_initial_max_abs_Nm": "largest |tau_i| of the first command",
-    "tau_peak_Nm": "largest |tau_i| of the run",
-    "tau_final_max_abs_Nm": "largest |final mean of tau_i|",
-    "tau_converge_s": "latest torque convergence of the three wheels",
-    "tau_ripple_pp_Nm": "largest peak-to-peak torque after convergence",
-    "tau_ripple_dev_Nm": "largest deviation from the mean after convergence",
-}
-"""Every metric :func:`compute` returns, with what it is."""
-
-CHECK_METRICS: dict[str, str] = {**METRICS, **FAULT_METRICS}
-"""Every metric a check can name: :data:`METRICS` and the fault metrics of a fault run (hil/faults/checks.py)."""
-
-COMPARISONS: dict[str, Callable[[float, Any], bool]] = {
-    "<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge,
-    "between": lambda v, th: th[0] <= v <= th[1],
-}
-"""Check comparisons; ``between`` takes a threshold ``[low, high]`` (inclusive)."""
-
-
-@dataclass(frozen=True)
-class MetricOptions:
-    """Tolerances of the metric definitions (see the module docstring)."""
-
-    v_band_pct: float = 2.0
-    angle_tol_deg: float = 0.5
-    after_s: float = 1.0
-    torque_band_Nm: float = 0.03
-    final_fraction: float = 0.2
+__all__ = ["CHECK_METRICS", "METRICS", "Check", "CheckResult", "MetricOptions", "Trajectory", "compute", "evaluate"]
 
 
 @dataclass(frozen=True)
@@ -136,17 +91,6 @@ class Trajectory:
         if np.any(np.diff(cols[0]) <= 0):
             raise ValueError("t_s must increase")
         return cls(*cols[:6], np.column_stack(cols[6:9]), cols[9])
-
-
-@dataclass(frozen=True)
-class Check:
-    """One pass/fail criterion of a scenario: ``metric compare threshold``."""
-
-    name: str
-    metric: str
-    compare: str
-    threshold: float | tuple[float, float]
-    claim: str
 
 
 @dataclass(frozen=True)

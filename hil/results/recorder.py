@@ -23,7 +23,7 @@ numeric columns stay, as packed doubles, for :meth:`Recorder.arrays`.
   can-utils' ``log2asc`` (2020.11, Debian 12) takes a frame whose seconds
   are 0 for the first one and repeats its header before each frame of a
   log's first second (issue 10); an ASC file's ``date`` is the run's start;
-- ``metrics.json`` and ``junit.xml``: see :mod:`hil.results.report`.
+- ``metrics.json`` and ``junit.xml``: see :mod:`hil.results.result_files`.
 """
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ import can
 import numpy as np
 
 from pipebot.hil.results.frame_lines import FrameBlock, FrameLines
-from pipebot.hil.runners import interrupt
+from pipebot.hil.contract import interrupt
 
 COLUMNS = ("t_s", "v_mps", "phi_rad", "phidot_radps", "psi_rad", "psidot_radps",
            "tau1_Nm", "tau2_Nm", "tau3_Nm", "v_ref_mps", "firmware_state", "firmware_reason")

@@ -8,7 +8,7 @@ and in the status file):
 - ``plant_params(p)``: those constants for one robot, a float64 array.
 - ``write_plant_source(out_dir)``: writes ``pb_plant_model.c`` and
   ``pb_plant_model.h``, traced from the Python source by
-  designer/model_trace.py. The header declares ::
+  hil/robot/model_trace.py. The header declares ::
 
       void pb_plant_derivatives(const double *params, const double y[6], const double tau[3], double dy[6]);
       void pb_plant_substep(const double *params, double y[6], const double tau[3], double h);
@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from pipebot.designer.model import STATE_NAMES, ModelConstants, RobotParams, _derivatives, rk4_substep
-from pipebot.designer.model_trace import TRACE_MATH, Trace, c_function
+from pipebot.hil.robot.model_trace import TRACE_MATH, Trace, c_function
 from pipebot.common.paths import DEFAULT_BUILD_DIR
 
 PLANT_PARAMS: tuple[str, ...] = ModelConstants._fields
@@ -52,7 +52,7 @@ _SHARED_FLAGS = ("-fPIC", "-shared")
 _COMPILE_TIMEOUT_S = 120.0
 _LIBRARY = "libpb_plant.so"
 
-_GENERATED = ("generated from designer/model.py by designer/model_trace.py, do not edit\n"
+_GENERATED = ("generated from designer/model.py by hil/robot/model_trace.py, do not edit\n"
               " * (hil.robot.plant_c.write_plant_source writes it again).")
 _UNITS = (
     "Scaling: none. IEEE-754 binary64 throughout, SI units:",

@@ -32,9 +32,14 @@ from typing import Any, Callable
 
 import numpy as np
 
-from pipebot.hil.links.link import Link
-from pipebot.designer.wire import REASONS
-from pipebot.hil.runners.lockstep import STATES, HilError, RunOutcome, _send, guarded, handshake, rig
+from pipebot.designer.wire import REASONS, STATES
+from pipebot.hil.contract.run_errors import HilError
+from pipebot.hil.contract.outcome import RunOutcome, guarded
+from pipebot.hil.contract.port import Link
+from pipebot.hil.contract.step_messages import setpoint_message, step_messages
+from pipebot.hil.links.step_frames import send_message
+from pipebot.hil.runners.handshake import handshake
+from pipebot.hil.runners.rig import rig
 from pipebot.hil.results.recorder import Recorder
 from pipebot.hil.robot.scenario import Scenario
 from pipebot.hil.links.wire_codec import Wire
@@ -102,7 +107,8 @@ def run_realtime(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
     a caller that passes its own has the steps done and the figures of a run
     that failed or was interrupted.
     """
-    ts, plant, sensors, tau_lsb, n_steps, setpoint_raw = rig(doc, scenario, wire)
+    r = rig(doc, scenario, wire)
+    ts, plant, sensors, tau_lsb, n_steps, setpoint_raw = r.ts, r.plant, r.sensors, r.tau_lsb, r.n_steps, r.setpoint_raw
     out = RunOutcome() if out is None else out
     timing = {} if timing is None else timing
     v_raw = setpoint_raw(scenario.setpoint(0.0))
@@ -151,11 +157,10 @@ def run_realtime(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
                 want = setpoint_raw(scenario.setpoint(t))
                 if want != v_raw:
                     v_raw = want
-                    _send(link, wire, recorder, t, "SETPOINT", {"V_REF": v_raw, "MODE": 0})
+                    send_message(link, wire, recorder, t, *setpoint_message(v_raw))
                 frame = sensors.sample(plant)
-                _send(link, wire, recorder, t, "IMU", dict(zip(("PHI", "PHIDOT", "PSI", "PSIDOT"), frame.imu)))
-                _send(link, wire, recorder, t, "WHEELS", {"OMEGA1": frame.omega[0], "OMEGA2": frame.omega[1],
-                                                           "OMEGA3": frame.omega[2], "STEP": k & 0xFFFF})
+                for name, raw in step_messages(wire, k, frame.imu, frame.omega, clock=False):
+                    send_message(link, wire, recorder, t, name, raw)
                 sent = [time.monotonic()]
                 sent_at[k] = sent[0]
                 # Collect what arrives during the first half of the period.

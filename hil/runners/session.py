@@ -17,26 +17,29 @@ from typing import Any, Iterator
 
 from pipebot.common.errors import UserError
 from pipebot.designer.firmware_build import Artifacts
+from pipebot.hil.contract.transports import TRANSPORTS
 from pipebot.hil.links import link_budget
 from pipebot.hil.faults.firmware_faults import FarEnd
 from pipebot.hil.links.firmware_proc import FirmwareProcess
-from pipebot.hil.links.link import Link, LinkError
+from pipebot.hil.contract.run_errors import HashMismatch, HilError, LinkError
+from pipebot.hil.contract.outcome import RunOutcome
+from pipebot.hil.contract.port import Link
+from pipebot.hil.contract.waits import ANSWER_TIMEOUT_S
 from pipebot.hil.links.serial_link import SerialLink
 from pipebot.hil.links.sil_link import SilLink
-from pipebot.hil.runners.lockstep import ANSWER_TIMEOUT_S, HashMismatch, HilError, RunOutcome, run_lockstep
-from pipebot.hil.runners import interrupt
-from pipebot.hil.runners.interrupt import Interrupted
+from pipebot.hil.runners.lockstep import run_lockstep
+from pipebot.hil.contract import interrupt
+from pipebot.hil.contract.interrupt import Interrupted
 from pipebot.hil.results.metrics import Trajectory, compute, evaluate
 from pipebot.hil.results.plots import FigureWorker, fig4
 from pipebot.hil.runners.realtime import run_realtime
 from pipebot.hil.runners.sil_fast import run_sil_batch
 from pipebot.hil.results.recorder import Recorder
-from pipebot.hil.results.report import write_junit, write_metrics
+from pipebot.hil.results.result_files import write_junit, write_metrics
 from pipebot.hil.robot.scenario import Scenario
 from pipebot.hil.links.sil_library import SilApp, load_library
 from pipebot.hil.links.wire_codec import Wire
 
-TRANSPORTS = ("sil", "serial", "can", "pil")
 CAN_READY_TIMEOUT_S = 2.0
 
 
@@ -83,12 +86,12 @@ def open_link(opts: TransportOptions, art: Artifacts, wire: Wire, folder: Path,
               extras: dict[str, Any] | None = None) -> Iterator[Link]:
     """The link to the firmware; starts (and always stops) whatever it needs.
 
-    For pil, ``extras["qemu"]`` receives the :class:`hil.links.pil.QemuFirmware`
+    For pil, ``extras["qemu"]`` receives the :class:`hil.links.pil.qemu.QemuFirmware`
     (its instruction counts are read after the run).
     """
     with contextlib.ExitStack() as stack:
         if opts.transport == "pil":
-            from pipebot.hil.links.pil import QemuFirmware
+            from pipebot.hil.links.pil.qemu import QemuFirmware
 
             if art.elf is None:
                 raise UserError(f"--transport pil: no {opts.core} image; build it with `pipebot build --target {opts.core}`")
@@ -124,7 +127,7 @@ def open_link(opts: TransportOptions, art: Artifacts, wire: Wire, folder: Path,
         if opts.transport == "can":
             import can
 
-            from pipebot.hil.links.can_hub import CanHub
+            from pipebot.hil.links.can_hub.server import CanHub
             from pipebot.hil.links.can_link import CanLink
 
             if opts.can_interface is None:
@@ -298,7 +301,7 @@ def run(doc: dict[str, Any], scenario: Scenario, art: Artifacts, opts: Transport
                                           arrays["psi_rad"], arrays["psidot_radps"], arrays["tau1_Nm"],
                                           arrays["tau2_Nm"], arrays["tau3_Nm"], arrays["v_ref_mps"])
             metrics = compute(traj, scenario.metric_options)
-            metrics.update(outcome.fault_metrics)  # a fault scenario's (hil/faults/checks.py)
+            metrics.update(outcome.fault_metrics)  # a fault scenario's (hil/faults/fault_metrics.py)
             checks = evaluate(scenario.checks, metrics)
         write_metrics(folder, {
             "scenario": scenario.name, "transport": opts.transport, "mode": opts.mode, "timing": timing,

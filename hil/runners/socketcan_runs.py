@@ -19,11 +19,12 @@ from pathlib import Path
 from typing import Any
 
 from pipebot.common.errors import UserError
+from pipebot.hil.contract.transports import SOCKETCAN
 from pipebot.hil.results.metrics import CheckResult
-from pipebot.hil.runners.lockstep import RunOutcome
+from pipebot.hil.contract.outcome import RunOutcome
 from pipebot.hil.runners.session import RunResult, TransportOptions
 
-TRANSPORT = "socketcan"
+TRANSPORT = SOCKETCAN
 BOX_TIMEOUT_S = 1800.0
 
 

@@ -24,10 +24,10 @@ from typing import Any
 import numpy as np
 
 from pipebot.common.errors import UserError
+from pipebot.hil.contract.transports import ENGINES, TRANSPORTS
 from pipebot.hil.robot import scenario as _scenario
 from pipebot.hil.sweep.rows import headroom_bits, run_row, saturation_level
 
-FIRMWARE_ENGINES = ("sil", "serial", "can", "pil")
 
 
 @dataclass(frozen=True)
@@ -71,10 +71,10 @@ def run_chunk(chunk: Chunk) -> list[dict[str, Any]]:
         rows = _batch(chunk, scenarios)
     elif chunk.engine == "float":
         rows = [_float(*chunk.designs[r.design][::2], sc) for r, sc in zip(chunk.runs, scenarios)]
-    elif chunk.engine in FIRMWARE_ENGINES:
+    elif chunk.engine in TRANSPORTS:  # the firmware engines: one session per run
         rows = [_session(chunk.engine, *chunk.designs[r.design][:2], sc) for r, sc in zip(chunk.runs, scenarios)]
     else:
-        raise UserError(f"--engine {chunk.engine}: choose one of batch, float, {', '.join(FIRMWARE_ENGINES)}")
+        raise UserError(f"--engine {chunk.engine}: choose one of {', '.join(ENGINES)}")
     return [{"index": r.index, "run_id": r.run_id, **row} for r, row in zip(chunk.runs, rows)]
 
 
@@ -165,7 +165,8 @@ def batch_library_path(build_dir: str) -> Path:
 
 
 def _batch(chunk: Chunk, scenarios: list[_scenario.Scenario]) -> list[dict[str, Any]]:
-    from pipebot.hil.batch.engine import raw_limits, run_batch
+    from pipebot.hil.batch.batch_run import raw_limits
+    from pipebot.hil.batch.engine import run_batch
 
     rows: list[dict[str, Any] | None] = [None] * len(chunk.runs)
     for h8, (doc, build_dir, _) in chunk.designs.items():

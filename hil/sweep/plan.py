@@ -24,7 +24,7 @@ from pipebot.common.errors import ConfigError, UserError
 from pipebot.common.tomlfile import read_text
 from pipebot.common.fileio import write_atomic
 from pipebot.hil.robot import scenario as _scenario
-from pipebot.hil.sweep.spec import CONFIG_PREFIX, SCENARIO_PREFIX, MonteCarlo, Spec, SpecError
+from pipebot.hil.contract.sweep_schema import CONFIG_PREFIX, SCENARIO_PREFIX, MonteCarlo, Spec, SpecError
 
 SEED_KEY = "sensors.seed"
 

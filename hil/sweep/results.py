@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from pipebot.common.fileio import write_atomic
+from pipebot.hil.contract.transports import TRANSPORTS
 from pipebot.hil.results.metrics import METRICS
 from pipebot.hil.sweep.plan import Plan, rerun_command
 
@@ -29,7 +30,7 @@ WORST_LOW = ("headroom_bits",)
 def rerun_transport(engine: str) -> str:
     """What ``pipebot hil --transport`` re-runs a case of ``engine`` on: the batch engine is bit-identical to sil;
     the float model has no transport, so its case is re-run on the firmware (sil), not reproduced."""
-    return engine if engine in ("sil", "serial", "can", "pil") else "sil"
+    return engine if engine in TRANSPORTS else "sil"
 
 
 def table(plan: Plan, rows: list[dict[str, Any]], engine: str) -> list[dict[str, Any]]:

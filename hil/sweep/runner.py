@@ -8,11 +8,12 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from pipebot.common.errors import UserError
+from pipebot.hil.contract.transports import ENGINES
 from pipebot.hil.sweep import results
 from pipebot.hil.sweep.engines import Chunk, ChunkRun
 from pipebot.hil.sweep.plan import Plan, make_plan
 from pipebot.hil.sweep.progress import Progress
-from pipebot.hil.sweep.spec import ENGINES, Spec
+from pipebot.hil.contract.sweep_schema import Spec
 
 MAX_CHUNK = {"batch": 1000, "float": 50}
 """Runs per chunk at most: the batch engine steps a chunk's robots together (1,000 is its sweet spot); a
@@ -145,7 +146,7 @@ def run_sweep(spec: Spec, out_dir: Path, engine: str | None = None, workers: int
     s = results.summary(plan, table, engine, wall, where)
     files = {"parquet": parquet, "csv": csv_path}
     if plots:
-        from pipebot.hil.sweep.plots import draw
+        from pipebot.hil.sweep.figures import draw
 
         files.update(draw(plan, table, out_dir))
     s["plots"] = {k: str(v) for k, v in files.items() if k not in ("parquet", "csv")}

@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     from pipebot.designer.design import make_design
     from pipebot.designer.design_file import canonical_json
     from pipebot.common.fileio import write_atomic
-    from pipebot.designer.report import summary
+    from pipebot.designer.design_summary import summary
 
     design = make_design(cfg, discrete=args.discrete)
     text = canonical_json(design.doc)

@@ -7,13 +7,14 @@ import sys
 from pathlib import Path
 
 from pipebot.common.errors import UserError
+from pipebot.hil.contract.transports import TRANSPORTS
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("faults", help="run every built-in fault scenario over each transport and print what the "
                                       "firmware did: periods to the safe state, recovery, rejections, verdicts")
-    p.add_argument("--transports", default="sil,serial,can,pil",
-                   help="comma-separated (default sil,serial,can,pil; pil is left out, saying so, without QEMU)")
+    p.add_argument("--transports", default=",".join(TRANSPORTS),
+                   help=f"comma-separated (default {','.join(TRANSPORTS)}; pil is left out, saying so, without QEMU)")
     p.add_argument("-o", "--output", metavar="DIR", default="runs/faults", help="default: runs/faults/")
     p.add_argument("--cc", default="gcc", help="C compiler for the firmware (default gcc)")
     p.add_argument("--json", action="store_true", help="print the table as JSON")
@@ -30,8 +31,7 @@ def _jobs(text: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipebot.hil.runners.faults import fault_scenarios, run_all, table_lines
-    from pipebot.hil.runners.session import TRANSPORTS
+    from pipebot.hil.runners.fault_runs import fault_scenarios, run_all, table_lines
 
     transports = [t.strip() for t in args.transports.split(",") if t.strip()]
     for t in transports:

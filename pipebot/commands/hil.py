@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 from pipebot.common.errors import UserError
 from pipebot.common.paths import DEFAULT_BUILD_DIR, DEFAULT_DESIGN
+from pipebot.hil.contract.transports import TRANSPORTS
 
 if TYPE_CHECKING:
     from pipebot.hil.results.plots import FigureWorker
@@ -56,7 +57,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
                    help="set a scenario key before it is validated (repeatable): initial.phi_deg=12.5, "
                         "sensors.seed=7, plant.diameter_m=0.35, sensors.imu.noise_std=[0.001,0,0,0]")
-    p.add_argument("--transport", choices=("sil", "serial", "can", "pil"), default="sil",
+    p.add_argument("--transport", choices=TRANSPORTS, default="sil",
                    help="pil: the Cortex-M image in QEMU over its emulated UART")
     p.add_argument("--core", choices=("cortex-m3", "cortex-m4"), default="cortex-m3", help="pil: the microcontroller")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
@@ -89,7 +90,7 @@ def transport_options(args: argparse.Namespace, transport: str):
 
 def run(args: argparse.Namespace) -> int:
     from pipebot.hil.results.plots import FigureWorker
-    from pipebot.hil.runners.interrupt import Interrupted, stop_on_signals
+    from pipebot.hil.contract.interrupt import Interrupted, stop_on_signals
 
     try:
         with stop_on_signals():  # SIGINT, SIGTERM, SIGHUP: the run stops, its folder is written
@@ -130,7 +131,7 @@ def _run(args: argparse.Namespace, figures: FigureWorker | None, plot: bool) -> 
 
     from pipebot.designer.firmware_build import build_firmware
     from pipebot.hil.results.run_folder import default_run_folder
-    from pipebot.hil.runners.interrupt import Interrupted
+    from pipebot.hil.contract.interrupt import Interrupted
     from pipebot.hil.runners.session import run as run_session
 
     art = build_firmware(doc, args.build_dir, args.cc)

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from pipebot.common.errors import UserError
+from pipebot.hil.contract.transports import ALL_TRANSPORTS
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -14,8 +15,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                          "print the paper's claims beside what was measured",
                        epilog="exit status: 0 the table was written; 2 an error (one line); 130 interrupted by "
                               "SIGINT (143 SIGTERM, 129 SIGHUP): the runs stop and write their folders")
-    p.add_argument("--transports", default="sil,serial,can,pil,socketcan",
-                   help="comma-separated (default sil,serial,can,pil,socketcan; pil is left out, saying so, without "
+    p.add_argument("--transports", default=",".join(ALL_TRANSPORTS),
+                   help=f"comma-separated (default {','.join(ALL_TRANSPORTS)}; pil is left out, saying so, without "
                         "QEMU; socketcan (can over SocketCAN vcan0, in a user-mode Linux box where the kernel has "
                         "none: docs/ci.md) without SocketCAN and without the box)")
     p.add_argument("-o", "--output", metavar="DIR", default="runs/reproduce", help="default: runs/reproduce/")
@@ -43,14 +44,12 @@ def _jobs(text: str) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from pipebot.hil.runners.reproduce import run_all
-    from pipebot.hil.runners.session import TRANSPORTS
 
-    known = (*TRANSPORTS, "socketcan")
     transports = [t.strip() for t in args.transports.split(",") if t.strip()]
     for t in transports:
-        if t not in known:
-            raise UserError(f"--transports: {t!r} is not one of {', '.join(known)}")
-    from pipebot.hil.runners.interrupt import Interrupted, stop_on_signals
+        if t not in ALL_TRANSPORTS:
+            raise UserError(f"--transports: {t!r} is not one of {', '.join(ALL_TRANSPORTS)}")
+    from pipebot.hil.contract.interrupt import Interrupted, stop_on_signals
 
     quiet = args.json
     try:

@@ -8,8 +8,7 @@ import time
 from pathlib import Path
 
 from pipebot.common.errors import UserError
-
-ENGINES = ("batch", "sil", "serial", "can", "pil", "float")
+from pipebot.hil.contract.transports import ENGINES
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -28,7 +27,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipebot.hil.sweep import spec as specs
+    from pipebot.hil.sweep import spec_files as specs
 
     if args.list:
         for name in specs.builtin_names():

@@ -7,7 +7,7 @@ adds to every pytest session, like pytest-embedded's ``dut``:
   ``--pipebot-out`` (:mod:`pipebot.pytest_plugin.options`);
 - fixtures ``pipebot_design`` and ``pipebot_firmware`` (session), ``pipebot_transport`` and the factory
   ``pipebot_hil`` (per test);
-- markers ``pipebot_transports`` and ``pipebot_skip_transports`` (:mod:`pipebot.pytest_plugin.transports`);
+- markers ``pipebot_transports`` and ``pipebot_skip_transports`` (:mod:`pipebot.pytest_plugin.transport_markers`);
 - JUnit properties ``pipebot_design_hash`` and ``pipebot_transport`` on each test case that uses them.
 
 Loading it costs next to nothing: the designer and the harness are imported by the fixtures, when a test
@@ -20,8 +20,9 @@ from typing import TYPE_CHECKING, Any, Callable, Iterator, Mapping, Sequence
 
 import pytest
 
+from pipebot.hil.contract.transports import ALL_TRANSPORTS
 from pipebot.pytest_plugin import options as _options
-from pipebot.pytest_plugin import transports as _transports
+from pipebot.pytest_plugin import transport_markers as _transports
 
 if TYPE_CHECKING:
     from pipebot.designer.design import Design
@@ -157,8 +158,8 @@ def pipebot_hil(request: pytest.FixtureRequest, pipebot_design: Design, pipebot_
     def run(scenario: str | Path | Mapping[str, Any] | Scenario = "paper-3", transport: str | None = None,
             faults: Sequence[Mapping[str, Any]] | None = None, **overrides: Any) -> HilResult:
         transport = transport or pipebot_transport
-        if transport not in _options.TRANSPORTS:
-            pytest.fail(f"pipebot_hil(transport={transport!r}): choose one of {', '.join(_options.TRANSPORTS)}",
+        if transport not in ALL_TRANSPORTS:
+            pytest.fail(f"pipebot_hil(transport={transport!r}): choose one of {', '.join(ALL_TRANSPORTS)}",
                         pytrace=False)
         if transport != pipebot_transport and ("pipebot_transport", transport) not in request.node.user_properties:
             request.node.user_properties.append(("pipebot_transport", transport))

@@ -20,7 +20,7 @@ PIL_TOOLS = (("qemu-system-arm", "qemu-system-arm"), ("arm-none-eabi-gcc", "gcc-
 def pil_missing() -> str | None:
     """Why pil cannot run here (a tool not on PATH, and the apt package that has it), or None.
 
-    The same tools as ``pipebot reproduce`` asks for (hil/runners/reproduce.py ``pil_missing``), without
+    The same tools as ``pipebot reproduce`` asks for (hil/runners/paper_build.py ``pil_missing``), without
     importing the reproduction's machinery into a test session.
     """
     for tool, package in PIL_TOOLS:

@@ -12,13 +12,13 @@ from typing import TYPE_CHECKING
 
 import pytest
 
+# what --pipebot-transport takes: the transports and socketcan, the can transport over SocketCAN vcan0 (docs/ci.md:
+# ``pipebot vcan -- pytest ...`` where the kernel has none); a module that imports nothing, so this one stays cheap
+from pipebot.hil.contract.transports import ALL_TRANSPORTS
+
 if TYPE_CHECKING:
     from pipebot.designer.config import Config
 
-TRANSPORTS = ("sil", "serial", "can", "pil", "socketcan")
-"""What ``--pipebot-transport`` takes: hil/runners/session.py's TRANSPORTS (not imported: this module is loaded
-by every pytest session of an environment where pipebot is installed, and must stay cheap), and ``socketcan``,
-the can transport over SocketCAN vcan0 (docs/ci.md: ``pipebot vcan -- pytest ...`` where the kernel has none)."""
 COMPILERS = ("gcc", "clang")
 DEFAULT_PRESET = "paper"
 
@@ -45,7 +45,7 @@ def add_options(parser: pytest.Parser) -> None:
     g.addoption("--pipebot-preset", metavar="NAME",
                 help=f"built-in design preset (default: {DEFAULT_PRESET}; see `pipebot presets`)")
     g.addoption("--pipebot-transport", metavar="LIST", default="sil",
-                help=f"comma list of transports every pipebot_hil test runs over: {','.join(TRANSPORTS)} "
+                help=f"comma list of transports every pipebot_hil test runs over: {','.join(ALL_TRANSPORTS)} "
                      "(default: sil)")
     g.addoption("--pipebot-cc", metavar="CC", default="gcc",
                 help=f"C compiler of the host firmware and SIL library: {' or '.join(COMPILERS)} (default: gcc)")
@@ -64,11 +64,11 @@ def parse_transports(text: str) -> tuple[str, ...]:
     """
     items = [t.strip() for t in text.split(",")]
     if not text.strip() or "" in items:
-        raise pytest.UsageError(f"--pipebot-transport {text!r}: give a comma list of {', '.join(TRANSPORTS)}")
+        raise pytest.UsageError(f"--pipebot-transport {text!r}: give a comma list of {', '.join(ALL_TRANSPORTS)}")
     for t in items:
-        if t not in TRANSPORTS:
+        if t not in ALL_TRANSPORTS:
             raise pytest.UsageError(f"--pipebot-transport {text}: {t!r} is not a transport; "
-                                    f"choose from {', '.join(TRANSPORTS)}")
+                                    f"choose from {', '.join(ALL_TRANSPORTS)}")
     return tuple(dict.fromkeys(items))
 
 

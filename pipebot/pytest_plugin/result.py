@@ -108,7 +108,7 @@ class HilResult:
         The unit of each trajectory key (``units["phi"] == "rad"``).
     metrics : dict
         hil/results/metrics.py's metrics (``tau_peak_Nm``, ``v_settle_s``, ...) and, for a scenario with
-        faults, hil/faults/checks.py's.
+        faults, hil/faults/fault_metrics.py's (their names: hil/contract/checks.py).
     checks : list of CheckResult
         The scenario's ``[[checks]]``, judged.
     folder : Path

@@ -1,7 +1,7 @@
 """One ``pipebot_hil(...)`` call: the scenario built, the firmware chosen, the run made as ``pipebot hil`` makes it.
 
 The run goes through :func:`hil.runners.session.run`, the function ``pipebot hil`` calls, with the same
-:class:`~hil.runners.session.TransportOptions`, inside :func:`hil.runners.interrupt.stop_on_signals` as
+:class:`~hil.runners.session.TransportOptions`, inside :func:`hil.contract.interrupt.stop_on_signals` as
 there: Ctrl-C or SIGTERM stops the firmware, writes the run folder and ends the session (Interrupted is a
 KeyboardInterrupt).
 """
@@ -21,7 +21,7 @@ from pipebot.designer.design import Design
 from pipebot.common.errors import UserError
 from pipebot.hil.results.run_folder import safe_slug
 from pipebot.hil.robot.scenario import Scenario
-from pipebot.hil.runners import interrupt
+from pipebot.hil.contract import interrupt
 from pipebot.hil.runners.session import TransportOptions, run
 from pipebot.pytest_plugin import scenario_args
 from pipebot.pytest_plugin.firmware import Firmware, pil_missing

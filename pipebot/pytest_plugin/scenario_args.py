@@ -19,7 +19,7 @@ from pipebot.hil.robot.scenario import Scenario, ScenarioError
 
 SCENARIO_KEYS = ("name", "description", "duration_s", "flow_velocity_mps", "setpoint", "initial", "sensors",
                  "metrics", "checks", "faults", "actuators")
-"""The top-level keys of a scenario file (hil/robot/scenario.py validates them)."""
+"""The top-level keys of a scenario file (hil/contract/scenario_schema.py validates them)."""
 
 
 def _raw(spec: str | Path | Mapping[str, Any]) -> tuple[dict[str, Any], str]:
@@ -50,7 +50,7 @@ def build(spec: str | Path | Mapping[str, Any] | Scenario, faults: Sequence[Mapp
         A built-in name (``"paper-3"``, ``"imu-loss"``, ...), a TOML file, a dict of scenario keys, or a
         Scenario (run as it is: no faults or overrides on top).
     faults : list of dict, optional
-        ``[[faults]]`` tables (hil/faults/spec.py), appended to the scenario's own.
+        ``[[faults]]`` tables (hil/contract/fault_schema.py), appended to the scenario's own.
     overrides : dict
         Scenario keys (:data:`SCENARIO_KEYS`) to change.
     default_name : str

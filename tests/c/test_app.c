@@ -1,8 +1,8 @@
 /*
  * test_app.c - unit tests of the supervisor (pb_supervisor.c) and the
- * application layer (pb_app.c), through wire messages as the harness sends
- * them. Built against a generated design (pb_design.h, pb_messages.h) by
- * tests/test_app_c.py.
+ * application layer (firmware/app: pb_app.c, pb_app_period.c), through wire
+ * messages as the harness sends them. Built against a generated design
+ * (pb_design.h, pb_messages.h) by tests/test_app_c.py.
  */
 #include <stdint.h>
 #include <string.h>

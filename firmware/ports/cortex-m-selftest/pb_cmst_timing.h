@@ -6,7 +6,7 @@
  * between, the difference taken modulo the reload (SYST_CVR counts down from
  * PB_CM_SYSTICK_RELOAD and reloads; a call is far shorter than a period).
  * SysTick counts the CPU clock, so under QEMU -icount shift=7 instructions =
- * round(ticks * 40 / 128) (hil/links/pil.py: ticks_to_instructions). What is
+ * round(ticks * 40 / 128) (hil/links/pil/frames.py: ticks_to_instructions). What is
  * counted: the call statement (its argument set-up and the call), the
  * callee, and one of the two reads.
  */

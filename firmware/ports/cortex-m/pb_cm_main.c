@@ -32,13 +32,13 @@
  * compiled otherwise), or the MODE of a PIL_HELLO (pb_cm_pil.h), which
  * starts a new session.
  *
- * Instructions per control step: calls from pb_app.c to the selected step
+ * Instructions per control step: calls from app/pb_app_period.c to the step
  * PB_CTRL_STEP (pb_control.h: pb_ctrl_step_design_q, or pb_ctrl_step_q with
  * PB_CTRL_GENERIC) are redirected by the linker (-Wl,--wrap=<that name>, the
  * Makefile's CTRL_STEP) to __wrap_<that name> below, which reads SYST_CVR
  * before and after the real call with interrupts masked and sends the
  * difference as PIL_CYCLES right before that period's TORQUE. The core and
- * pb_app.c are not touched. The two reads are the instructions at the global
+ * the app are not touched. The two reads are the instructions at the global
  * labels pb_cm_cvr_read_before and pb_cm_cvr_read_after (tests/test_pil.py
  * finds them in an instruction trace).
  *

@@ -7,7 +7,7 @@
  * firmware checks at boot that pb_msg_can_id_of_serial() maps none of
  * them; if one were mapped, the port would pass that id to the app and
  * never send or answer it). The harness ignores unknown ids, so a harness
- * that does not know them is not disturbed. hil/links/pil.py decodes them.
+ * that does not know them is not disturbed. hil/links/pil/frames.py decodes them.
  * Every frame the firmware sends, these included, takes the next number of
  * its one transmit sequence.
  *
@@ -18,7 +18,7 @@
  *      On hardware these are CPU cycles; under QEMU -icount shift=N the
  *      SysTick counts virtual time, 1e9/PB_CM_CPU_HZ ns per tick, and every
  *      instruction is 2^N ns, so instructions = round(ticks * (1e9 /
- *      PB_CM_CPU_HZ) / 2^N) (hil/links/pil.py: ticks_to_instructions).
+ *      PB_CM_CPU_HZ) / 2^N) (hil/links/pil/frames.py: ticks_to_instructions).
  *      Interrupts are masked between the two reads, so nothing else is
  *      counted.
  *

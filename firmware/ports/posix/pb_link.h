@@ -2,10 +2,12 @@
  * pb_link.h - what the host loop needs from a link: a descriptor to poll,
  * a non-blocking receive and a bounded send of pb_msg_t messages.
  *
- * The serial link (pb_link_serial.c: a pseudo-terminal or a tty, COBS
- * frames) implements it now; a CAN driver (SocketCAN, or a socketcand
- * client) is another implementation of the same four functions, and the
- * loop (pb_host_loop.c) does not change.
+ * Three links implement the same four functions, and the loop
+ * (pb_host_loop.c) is the same over each: the serial link
+ * (pb_link_serial.c: a pseudo-terminal or a tty, COBS frames), and two CAN
+ * drivers, a socketcand client over TCP (pb_link_socketcand.c) and
+ * SocketCAN (pb_link_socketcan.c: a vcan or can interface). pb_host_main.c
+ * opens the one its options name.
  */
 #ifndef PB_LINK_H
 #define PB_LINK_H

@@ -4,8 +4,10 @@
  * The server is pipebot's user-space hub (hil/links/can_hub/, `pipebot
  * can-hub`) or a real socketcand daemon serving a vcan/can interface; the
  * wire text is the one pinned in hil/links/can_hub/protocol.py's docstring,
- * and pb_socketcand_proto.[ch] scans, parses and writes it. This file is
- * the link: the socket, the deadlines and the pb_link seam.
+ * and pb_socketcand_proto.[ch] scans, parses and writes it. This header is
+ * the link: the socket, the deadlines and the pb_link seam, opened by
+ * pb_link_socketcand_open.c and run by pb_link_socketcand.c (what the two
+ * share: pb_link_socketcand_io.h).
  *
  * Open: TCP connect to HOST:PORT (getaddrinfo, every address tried within
  * one PB_SOCKETCAND_CONNECT_MS deadline), TCP_NODELAY, then the handshake

@@ -1,4 +1,4 @@
-"""``python -m hil.links.can_hub [--host H] [--port N]``: serve a virtual CAN bus."""
+"""``python -m pipebot.hil.links.can_hub [--host H] [--port N]``: serve a virtual CAN bus."""
 import sys
 
 from pipebot.hil.links.can_hub.serve import main

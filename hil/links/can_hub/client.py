@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import socket
 
-from pipebot.hil.links.can_hub.protocol import (NEEDS_OPEN, Bcmmode, Command, ElementReader, Malformed,
-                                        Open, Rawmode, command_tokens, parse_command)
+from pipebot.hil.links.can_hub.element_reader import ElementReader
+from pipebot.hil.links.can_hub.protocol import (NEEDS_OPEN, Bcmmode, Command, Malformed, Open, Rawmode,
+                                                command_tokens, parse_command)
 
 NOBUS, BCM, RAW = "nobus", "bcm", "raw"
 """The client's states: no channel open, open but not receiving, receiving frames."""

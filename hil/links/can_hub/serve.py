@@ -1,4 +1,4 @@
-"""``pipebot can-hub`` / ``python -m hil.links.can_hub``: serve a hub until a signal."""
+"""``pipebot can-hub`` / ``python -m pipebot.hil.links.can_hub``: serve a hub until a signal (options: options.py)."""
 from __future__ import annotations
 
 import argparse
@@ -8,31 +8,8 @@ import threading
 from collections.abc import Sequence
 
 from pipebot.common.errors import UserError
+from pipebot.hil.links.can_hub.hub_options import add_arguments
 from pipebot.hil.links.can_hub.server import CanHub
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the ``can-hub`` options (``--host``, ``--port``) to ``parser``.
-
-    Parameters
-    ----------
-    parser : argparse.ArgumentParser
-        The parser (or subparser) to extend.
-    """
-    parser.add_argument("--host", default="127.0.0.1",
-                        help="address to listen on (default 127.0.0.1)")
-    parser.add_argument("--port", type=_port, default=29536,
-                        help="TCP port (default 29536, socketcand's; 0 picks a free port)")
-
-
-def _port(text: str) -> int:
-    try:
-        value = int(text, 10)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
-    if not 0 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"port {value} out of range 0..65535")
-    return value
 
 
 def _format_address(host: str, port: int) -> str:
@@ -48,7 +25,7 @@ def run(args: argparse.Namespace) -> int:
     Parameters
     ----------
     args : argparse.Namespace
-        Parsed options from :func:`add_arguments`.
+        Parsed options from :func:`hil.links.can_hub.hub_options.add_arguments`.
 
     Returns
     -------

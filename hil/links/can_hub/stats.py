@@ -39,7 +39,7 @@ class HubStats:
         Bytes queued to all clients now (each at most ``out_limit``).
     buffered : int
         Bytes of unfinished elements held for all clients now (each at most
-        :data:`~hil.links.can_hub.protocol.MAX_COMMAND`).
+        :data:`~hil.links.can_hub.element_reader.MAX_COMMAND`).
     """
 
     clients: int = 0
