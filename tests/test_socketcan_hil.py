@@ -89,7 +89,21 @@ class Candump:
                 return True
         return False
 
-    def stop(self) -> str:
+    def stop(self, settle_s: float = 0.2, timeout: float = 10.0) -> str:
+        """Stop candump once its log has not grown for ``settle_s`` (bounded by ``timeout``).
+
+        The frames of a run reach candump's socket before the run ends, but a starved box may not yet have
+        let candump read and print the last of them (seen in CI under load): terminating it at once lost them.
+        """
+        deadline = time.monotonic() + timeout
+        size, still_since = -1, time.monotonic()
+        while time.monotonic() < deadline and self.proc.poll() is None:
+            now = self.path.stat().st_size
+            if now != size:
+                size, still_since = now, time.monotonic()
+            elif time.monotonic() - still_since >= settle_s:
+                break
+            time.sleep(0.02)
         self.proc.terminate()
         try:
             _, err = self.proc.communicate(timeout=10)
