@@ -4,8 +4,8 @@ Method: design the ``paper`` preset and build the Cortex-M3 image, then,
 ``--repeat`` times (default 5), alternately:
 
 - **harness**: scenario paper-3 (2,000 steps) in lockstep over ``pil``, as
-  ``pipebot hil --transport pil`` runs it (:func:`hil.runners.session.open_link`,
-  :func:`hil.runners.lockstep.run_lockstep`: plant, sensors, wire codec,
+  ``pipebot hil --transport pil`` runs it (:func:`pipebot.hil.runners.session.open_link`,
+  :func:`pipebot.hil.runners.lockstep.run_lockstep`: plant, sensors, wire codec,
   SerialLink, the CyclePort tap, the recorder); steps / wall time of the run
   loop (QEMU's boot and the handshakes excluded, as ``metrics.json``'s
   ``steps_per_s``), the port's reads per step, and the instruction count of

@@ -5,7 +5,7 @@ paper-3 (2,000 steps at 1 kHz). For each transport, ``--repeat`` pairs, the
 two runs of a pair back to back (so they share the machine's load):
 
 - **harness**: ``pipebot hil --transport T`` in lockstep
-  (:func:`hil.runners.session.run`, no figure): steps / wall time of the run
+  (:func:`pipebot.hil.runners.session.run`, no figure): steps / wall time of the run
   loop (``metrics.json``'s ``steps_per_s``: start-up and handshakes
   excluded). It includes everything a run does: plant, sensors, codec, the
   link, the firmware, the recorder.
@@ -15,7 +15,7 @@ two runs of a pair back to back (so they share the machine's load):
   every 10th step, 1.2 frames a step on average):
 
   - sil: the recorded frames into a fresh SIL library
-    (:class:`hil.links.sil_library.SilApp`, the firmware through ctypes): the
+    (:class:`pipebot.hil.links.sil_library.SilApp`, the firmware through ctypes): the
     firmware's own cost plus the ctypes calls, nothing of the harness; and,
     once hil/batch/engine.py exists, its C loop for this one robot
     (``run_batch`` with metrics off): the whole step in C, the floor of a
@@ -23,11 +23,11 @@ two runs of a pair back to back (so they share the machine's load):
   - serial: benchmarks/link_echo.c (``pty`` mode) opens a pseudo-terminal as
     the host firmware does and answers every 3 frames (IMU, WHEELS, SYNC)
     with one TORQUE frame; the harness side is the harness's own: pyserial
-    on the pty, :func:`hil.links.serial_link.write_all` of the step's bytes,
-    :func:`~hil.links.serial_link.read_available` until the answer's 0x00;
+    on the pty, :func:`pipebot.hil.links.serial_link.write_all` of the step's bytes,
+    :func:`~pipebot.hil.links.serial_link.read_available` until the answer's 0x00;
     and, to the same echo, the bare link: ``os.write``, ``select``,
     ``os.read`` on the pty (what pyserial's reads cost is the difference).
-  - can: a :class:`hil.links.can_hub.server.CanHub` in this process, as the harness
+  - can: a :class:`pipebot.hil.links.can_hub.server.CanHub` in this process, as the harness
     starts it; link_echo.c (``socketcand`` mode) joins it as the firmware
     would (rawmode, TCP_NODELAY) and answers every 3 frames with a TORQUE
     frame; this side is python-can's ``socketcand`` bus with ``tcp_tune``,

@@ -6,7 +6,7 @@ design's rate (1 kHz) with a zero-order hold on its torques, from the
 scenario's initial state for its duration (2 s). Simulated by:
 
 - **pipebot**: hil/runners/float_model.py, the float loop ``pipebot
-  reproduce`` runs: :class:`hil.robot.plant.Plant`, classical RK4 with
+  reproduce`` runs: :class:`pipebot.hil.robot.plant.Plant`, classical RK4 with
   ``HIL_SUBSTEPS`` (2) fixed sub-steps per period; when hil/robot/plant_c.py
   exists, twice: with the Python plant (``PIPEBOT_PLANT=python``) and with
   the compiled one (``PIPEBOT_PLANT=c``: ``pb_plant_period``, C generated

@@ -8,12 +8,12 @@ designer/step_plan.py, each intermediate in its proven width). Integer
 addition is exact, so the order of a sum changes no bit; this model sums in
 the specialised step's order (I + D, then P, then L) so that its partial sums
 are the ones the plan bounds. Python integers never overflow: they compute
-what the C computes wherever :mod:`designer.fixedpoint` and the plan prove
+what the C computes wherever :mod:`pipebot.designer.fixedpoint` and the plan prove
 the C's words hold every intermediate, and ``trace`` checks that proof
-against the values met. Every right shift is :func:`designer.qformat.shift_round`,
-every clamp :func:`designer.qformat.saturate`. The inputs are raw signal
+against the values met. Every right shift is :func:`pipebot.designer.qformat.shift_round`,
+every clamp :func:`pipebot.designer.qformat.saturate`. The inputs are raw signal
 words (the codec rejects anything else; the proof assumes it). The float
-twin is :mod:`designer.controller`.
+twin is :mod:`pipebot.designer.controller`.
 """
 from __future__ import annotations
 
@@ -100,15 +100,15 @@ def step(d: FixedPointDesign, s: ControllerState, x: list[int], omega: list[int]
         Raw velocity set-point.
     trace : dict, optional
         If given, receives the largest magnitude met of each intermediate:
-        under the names of :func:`designer.fixedpoint.worst_case`, or, with
+        under the names of :func:`pipebot.designer.fixedpoint.worst_case`, or, with
         ``plan``, under the plan's names (for tests).
     plan : StepPlan, optional
-        The design's :func:`designer.step_plan.plan`: the trace then follows
+        The design's :func:`pipebot.designer.step_plan.plan`: the trace then follows
         the specialised step's evaluation (each product and partial sum, the
         mirrored wheels' column sums, the biased floor shifts) and checks the
         plan's two identities on every value: a mirrored wheel's ``L`` is its
         base's ``same - opposite``, and a biased shift lands in ``[0, 2^(k+1))``
-        and gives :func:`designer.qformat.shift_round`'s result.
+        and gives :func:`pipebot.designer.qformat.shift_round`'s result.
 
     Returns
     -------
@@ -171,7 +171,7 @@ def _see(trace: dict[str, int], name: str, value: int) -> None:
 
 
 def _trace_worst_case(trace: dict[str, int], seen: list[WheelIntermediates]) -> None:
-    """The intermediates under :func:`designer.fixedpoint.worst_case`'s names."""
+    """The intermediates under :func:`pipebot.designer.fixedpoint.worst_case`'s names."""
     for v in seen:
         for name, value in (("lqr_sum", v.lqr), ("proportional", v.prop), ("derivative_state", v.deriv),
                             ("derivative_product", v.a_d), ("derivative_sum", v.d_sum), ("output_sum", v.total)):
@@ -246,7 +246,7 @@ def _biased_shift(trace: dict[str, int], name: str, value: int, half: int, shift
 
     The biased value must lie in ``[0, 2^(k+1))`` (the C shifts it as unsigned in
     the width the plan gave it) and the shift must give ``result``, the model's
-    :func:`designer.qformat.shift_round` (so the plan's rounding half is the design's).
+    :func:`pipebot.designer.qformat.shift_round` (so the plan's rounding half is the design's).
     """
     if k is None:
         raise AssertionError(f"{name}: the plan has no offset for a shift by {shift}")

@@ -184,7 +184,7 @@ def generate(doc: dict[str, Any], out_dir: str | Path) -> dict[Path, int]:
     Parameters
     ----------
     doc : dict
-        A design.json document (checked by :func:`designer.design_file.load_design`).
+        A design.json document (checked by :func:`pipebot.designer.design_file.load_design`).
     out_dir : path
         Created if missing; each file is replaced atomically.
 

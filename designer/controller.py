@@ -1,6 +1,6 @@
 """The floating-point controller: the reference the bit-true model is held to.
 
-It is the same algorithm as :mod:`designer.bittrue` in real numbers: the
+It is the same algorithm as :mod:`pipebot.designer.bittrue` in real numbers: the
 paper's combination (Section 4, "combined") of the LQR torque ``-K x_s`` and
 each wheel's PID torque, summed per wheel and saturated.
 """
@@ -26,7 +26,7 @@ class FloatWheelState:
 
 @dataclass
 class FloatControllerState:
-    """Three wheels; ``primed`` as in :class:`designer.bittrue.ControllerState`."""
+    """Three wheels; ``primed`` as in :class:`pipebot.designer.bittrue.ControllerState`."""
 
     wheels: list[FloatWheelState] = field(default_factory=lambda: [FloatWheelState() for _ in range(3)])
     primed: bool = False

@@ -15,7 +15,7 @@ _STEP = 1e-6
 def numerical_ab(p: RobotParams, step: float = _STEP) -> tuple[np.ndarray, np.ndarray]:
     """``A = dF/dx_s`` and ``B = dF/du`` at ``x_s = 0, u = 0`` (eqs. 12-13).
 
-    Central differences of :func:`designer.model.stabilizing_dynamics`.
+    Central differences of :func:`pipebot.designer.model.stabilizing_dynamics`.
     """
     x0, u0 = np.zeros(4), np.zeros(3)
     a = np.empty((4, 4))

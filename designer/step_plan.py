@@ -3,7 +3,7 @@
 The generic step ``pb_ctrl_step_q`` (firmware/core/pb_control.c) reads its
 coefficients at run time and is overflow-free for *any* coefficient of its
 types, so it does all its sums in 64 bits. For one design the coefficients
-are known, and :func:`designer.fixedpoint.worst_case`'s argument gives the
+are known, and :func:`pipebot.designer.fixedpoint.worst_case`'s argument gives the
 largest magnitude of every intermediate; this module carries that argument
 down to each product and partial sum, in the order the specialised step
 (templates/pb_ctrl_step_design.c.j2) evaluates them, and gives each its width:
@@ -198,7 +198,7 @@ def plan(d: "FixedPointDesign") -> StepPlan:
     Parameters
     ----------
     d : FixedPointDesign
-        A design from :func:`designer.fixedpoint.choose` (its ``pid`` carries
+        A design from :func:`pipebot.designer.fixedpoint.choose` (its ``pid`` carries
         ``d_limit``); only its formats, coefficients, rounding and shifts are read.
 
     Returns

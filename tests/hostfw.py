@@ -7,7 +7,7 @@ decides what to skip.
 
 - :func:`build_host`: the program built from a design into a temporary
   folder, with the Makefile's flags (through
-  :func:`designer.firmware_build.build_firmware`, as ``pipebot build``) or
+  :func:`pipebot.designer.firmware_build.build_firmware`, as ``pipebot build``) or
   with ASan/UBSan added;
 - :func:`read_line`: one announcement line from the program's stdout, with a
   deadline;
@@ -47,7 +47,7 @@ def build_host(doc: dict[str, Any], root: Path, variant: str = "plain", cc: str 
     root : Path
         An empty temporary folder; ``root/generated`` and ``root/fw-CC`` are written.
     variant : str
-        ``"plain"``: :func:`designer.firmware_build.build_firmware` with the
+        ``"plain"``: :func:`pipebot.designer.firmware_build.build_firmware` with the
         Makefile's flags (exactly what ``pipebot build`` does);
         ``"sanitized"``: the same Makefile with ctools.STRICT_FLAGS,
         ctools.SANITIZE_FLAGS and ``-O1``.

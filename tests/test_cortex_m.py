@@ -1,7 +1,7 @@
 """The Cortex-M3/M4 firmware images (firmware/ports/cortex-m), as built by the Makefile.
 
 Both images are built from the paper design with
-:func:`designer.firmware_build.build_firmware` (``target=``, what ``pipebot
+:func:`pipebot.designer.firmware_build.build_firmware` (``target=``, what ``pipebot
 build --target`` runs) and checked without running them: the strict flags
 and -Werror, the same core and codec sources as the host, no floating point,
 no heap, nothing from the C library but memcpy/memset, the integer helpers

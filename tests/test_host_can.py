@@ -4,9 +4,9 @@ The program (firmware/ports/posix) is built from the paper design into a
 temporary folder (``designer.firmware_build.build_firmware``, as ``pipebot
 build`` does; and once more with ASan/UBSan: every test runs on both) and
 started with ``--can-socketcand 127.0.0.1:PORT`` as the second client of a
-:class:`hil.links.can_hub.server.CanHub`. The harness is python-can's own ``socketcand``
+:class:`pipebot.hil.links.can_hub.server.CanHub`. The harness is python-can's own ``socketcand``
 interface on the same channel, with the DBC's messages
-(:class:`hil.links.wire_codec.Wire`); torques are compared with the designer's
+(:class:`pipebot.hil.links.wire_codec.Wire`); torques are compared with the designer's
 bit-true model. A socketcand server played by hand in the test checks what
 the hub never lets through (malformed elements, splits at any byte, the
 exact ``< send >`` text) and the handshake failures.

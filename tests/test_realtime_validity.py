@@ -1,7 +1,7 @@
 """A realtime run on a busy host says that the host, not the firmware, missed its deadlines (exit 3).
 
 The harness measures its own lateness (each period's sends against their
-schedule) beside the firmware's figures; :func:`hil.runners.realtime.validity`
+schedule) beside the firmware's figures; :func:`pipebot.hil.runners.realtime.validity`
 turns it into a verdict. The end-to-end test loads the host for real: the
 harness and its firmware pinned to one CPU with two busy loops.
 """

@@ -2,7 +2,7 @@
 
 The program (firmware/ports/posix) is built from the paper design as
 ``pipebot build`` builds it, started as the harness starts it
-(:class:`hil.links.firmware_proc.FirmwareProcess`), and driven frame by frame
+(:class:`pipebot.hil.links.firmware_proc.FirmwareProcess`), and driven frame by frame
 (hil/links/framing.py, the DBC's messages through cantools): in lockstep
 each step is IMU, WHEELS(STEP = k), SYNC(STEP = k) (designer/wire.py).
 

@@ -2,7 +2,7 @@
 
 The noise is drawn in Python block by block (hil/batch/inputs.py), at most :data:`NOISE_BUDGET_BYTES` at a
 time; the C loop (hil/batch/c/pb_sil_batch.c) steps every robot through the block; at the end each robot's
-arrays, states and counters become its :class:`~hil.batch.batch_run.BatchRun`.
+arrays, states and counters become its :class:`~pipebot.hil.batch.batch_run.BatchRun`.
 """
 from __future__ import annotations
 

@@ -158,7 +158,7 @@ def batch_library(doc: dict[str, Any], where: Any, cc: str = "gcc") -> BatchLibr
     Parameters
     ----------
     where : BatchLibrary, Artifacts, or path
-        A loaded library; the :class:`~designer.firmware_build.Artifacts` of a
+        A loaded library; the :class:`~pipebot.designer.firmware_build.Artifacts` of a
         build (its folder is used); a path to ``libpipebot_batch.so``; or a
         build folder (``pipebot build``'s ``--build-dir``), where the plant
         model is generated and the library made (make rebuilds only what changed).

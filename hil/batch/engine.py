@@ -13,7 +13,7 @@ Scenarios in one batch may differ in anything but the design: initial state,
 duration (a robot that finishes stops; its arrays are its own length),
 set-point profile, sensors (noise, bias, latency, counts, seed), flow and the
 ``[plant]`` overrides (``Scenario.params``). A scenario with ``[[faults]]`` is
-refused (:class:`~hil.batch.inputs.BatchInputError`, naming it).
+refused (:class:`~pipebot.hil.batch.inputs.BatchInputError`, naming it).
 
 Here: the engine of one design and the groups its robots run in; one group's C
 batch is hil/batch/batch_group.py, a robot's result hil/batch/batch_run.py, its
@@ -46,7 +46,7 @@ class BatchEngine:
     doc : dict
         ``design.json`` as a dict.
     where : BatchLibrary, Artifacts, or path
-        Where the library is (:func:`hil.batch.clib.batch_library`): a build
+        Where the library is (:func:`pipebot.hil.batch.clib.batch_library`): a build
         folder (built there if need be), a ``pipebot build`` result, or the ``.so``.
     cc : str
         Compiler, when it has to be built.

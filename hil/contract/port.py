@@ -3,12 +3,12 @@
 Every link moves the same wire messages, ``(can_id, data)``; only the path
 differs (DESIGN.md, "Transports"):
 
-- :class:`hil.links.sil_link.SilLink`: the SIL library in this process, no link at all;
-- :class:`hil.links.serial_link.SerialLink`: pyserial on any port name or URL, with the
+- :class:`pipebot.hil.links.sil_link.SilLink`: the SIL library in this process, no link at all;
+- :class:`pipebot.hil.links.serial_link.SerialLink`: pyserial on any port name or URL, with the
   COBS/CRC framing of firmware/codec/pb_serial_frame.h (hil/links/framing.py);
-- :class:`hil.links.can_link.CanLink`: any python-can bus (the socketcand hub,
+- :class:`pipebot.hil.links.can_link.CanLink`: any python-can bus (the socketcand hub,
   SocketCAN, a real adapter);
-- the Cortex-M image in QEMU (:class:`hil.links.pil.qemu.QemuFirmware`): a SerialLink on its UART's port.
+- the Cortex-M image in QEMU (:class:`pipebot.hil.links.pil.qemu.QemuFirmware`): a SerialLink on its UART's port.
 
 ``recv`` waits at most ``timeout`` seconds and returns None when nothing came:
 no wait anywhere is unbounded.

@@ -95,7 +95,7 @@ KEY_DOCS: tuple[KeyDoc, ...] = (
            "what the metric is compared with"),
     KeyDoc("checks[].claim", "string", "", '""', f"at most {MAX_TEXT_CHARS} characters", "the claim it stands for"),
 )
-"""Every key of a scenario outside ``[[faults]]`` and ``[actuators]`` (those: :data:`hil.contract.fault_schema.KEY_DOCS`),
+"""Every key of a scenario outside ``[[faults]]`` and ``[actuators]`` (those: :data:`pipebot.hil.contract.fault_schema.KEY_DOCS`),
 in the order docs/config.md lists them; :func:`keys_in` gives the validator its key lists from here."""
 
 

@@ -58,7 +58,7 @@ arm must still reach the wall, ``RobotParams.from_config``'s rule, else one line
 hil/robot/scenario.py's ``load`` takes ``overrides`` (``{"initial.phi_deg": 12.5}``: ``pipebot hil --set``),
 applied to the parsed TOML before it is validated here, so an override is checked like the file.
 
-The metrics are defined precisely in :mod:`hil.results.metrics`. The built-in
+The metrics are defined precisely in :mod:`pipebot.hil.results.metrics`. The built-in
 ``paper-1`` to ``paper-3`` are Table 4's iterations with Section 5's claims
 as checks: the velocity within 2 % of V_d for good in under 0.5 s
 (``v_settle_s``), ``|phi|`` and ``|psi|`` below 0.5 deg for good within 1 s
@@ -68,10 +68,10 @@ within 10 % of 12 N*m, every torque within +-30 N*mm of its final mean from
 convergence within +-30 N*mm of its mean.
 
 A bad file raises :class:`ScenarioError`: one line, naming the key. Every value that sizes memory or time
-is bounded (the ``MAX_*`` constants of :mod:`hil.contract.scenario_keys` and :mod:`hil.contract.sensor_settings`;
+is bounded (the ``MAX_*`` constants of :mod:`pipebot.hil.contract.scenario_keys` and :mod:`pipebot.hil.contract.sensor_settings`;
 tests/hostile/scenarios holds a file beyond each bound; the words are :mod:`pipebot.common.validate`'s), and the
 file itself is at most 16 MiB of UTF-8. The name is shown as written; the run
-folder made from it goes through :func:`hil.results.run_folder.safe_slug`.
+folder made from it goes through :func:`pipebot.hil.results.run_folder.safe_slug`.
 """
 from __future__ import annotations
 

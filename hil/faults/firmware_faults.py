@@ -42,7 +42,7 @@ class FarEnd:
     folder : Path
         The run folder (frame logs of restarted firmware).
     extras : dict
-        What :func:`hil.runners.session.open_link` started: ``firmware``
+        What :func:`pipebot.hil.runners.session.open_link` started: ``firmware``
         (a FirmwareProcess), ``hub``, ``qemu``.
     """
 

@@ -2,20 +2,20 @@
 
 Per step k (:meth:`Injector.exchange`), from the step's raw set-point and sensor readings:
 
-1. the step's messages are built (:func:`hil.contract.step_messages.step_messages`), and the
-   sensor faults change or remove its IMU and WHEELS (:mod:`hil.faults.sensor_faults`);
+1. the step's messages are built (:func:`pipebot.hil.contract.step_messages.step_messages`), and the
+   sensor faults change or remove its IMU and WHEELS (:mod:`pipebot.hil.faults.sensor_faults`);
 2. a ``kill`` or ``restart`` whose time has come stops or starts the firmware
-   (:mod:`hil.faults.firmware_faults`; a restarted firmware is primed by
+   (:mod:`pipebot.hil.faults.firmware_faults`; a restarted firmware is primed by
    the same handshake as at the start of the run);
 3. the to_firmware link faults decide which frames go, when, and with which
-   bits (:mod:`hil.faults.link_faults`); each frame that goes is sent on the
-   link and given to the firmware's model (:mod:`hil.faults.shadow`);
+   bits (:mod:`pipebot.hil.faults.link_faults`); each frame that goes is sent on the
+   link and given to the firmware's model (:mod:`pipebot.hil.faults.shadow`);
 4. the model says what the firmware answers; the runner reads exactly that
    (bounded), so a step whose clock frame was lost costs no wait;
 5. the from_firmware faults act on what came back, and the runner gets the rest;
 
 and after the runner acted on the step (:meth:`Injector.book`), what the wheels got is booked for
-the fault metrics (:mod:`hil.faults.fault_metrics`).
+the fault metrics (:mod:`pipebot.hil.faults.fault_metrics`).
 
 Everything is decided from the faults' seeds per step and frame: the torques
 are the same bit for bit on sil, serial, can and pil.

@@ -1,7 +1,7 @@
 """The firmware's own compiled application as its model, twice over.
 
 :class:`Shadow` holds two instances of the SIL library's app
-(:class:`hil.links.sil_library.SilApp`: the firmware's supervisor, codec and
+(:class:`pipebot.hil.links.sil_library.SilApp`: the firmware's supervisor, codec and
 controller, compiled from the same sources as the host program and the
 Cortex-M image):
 

@@ -69,7 +69,7 @@ def read_available(port, timeout: float) -> bytes:
     ``recv`` of everything already there, else one bounded ``select`` and one
     ``recv``. A tty or pty (pyserial's POSIX port) is read the same way on its
     descriptor (:func:`_posix_fd`: no ``port.timeout`` set per read). Any other
-    port (rfc2217://, a wrapper such as :class:`hil.links.pil.cycle_port.CyclePort`) is
+    port (rfc2217://, a wrapper such as :class:`pipebot.hil.links.pil.cycle_port.CyclePort`) is
     read with ``read(max(1, in_waiting))``.
 
     Parameters

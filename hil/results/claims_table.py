@@ -1,6 +1,6 @@
 """The claims table of ``pipebot reproduce`` as terminal lines: within 120 columns, or one column per transport.
 
-The table is the dict that :func:`hil.runners.reproduce.run_all` returns (and writes as reproduction.json):
+The table is the dict that :func:`pipebot.hil.runners.reproduce.run_all` returns (and writes as reproduction.json):
 its ``columns`` (the float model, then each transport, as many as were run: the list is data, a new
 transport is one more column), its ``rows`` with ``measured`` and ``passed`` per column, and what was
 bit-identical, the errors and the notes.

@@ -1,6 +1,6 @@
 """The frame lines of a run's ``can.log`` (candump) and ``can.asc`` (Vector ASCII), as python-can writes them.
 
-python-can's writers open and close both files (:mod:`hil.results.recorder`); the lines of the frames are
+python-can's writers open and close both files (:mod:`pipebot.hil.results.recorder`); the lines of the frames are
 formatted here, with the arithmetic and the formats of ``CanutilsLogWriter.on_message_received`` and
 ``ASCWriter.on_message_received`` / ``log_event`` (python-can 4), without a ``can.Message`` per frame: one
 frame at a time (:meth:`FrameLines.lines`) or a C loop's capture at once (:class:`FrameBlock`,

@@ -283,7 +283,7 @@ class FigureWorker:
         self._send("fig4", args, kwargs)
 
     def submit_report(self, folder: Path, design: dict[str, Any] | None = None) -> None:
-        """Hand :func:`hil.results.html_report.write_report` to the worker (after the figure it inlines);
+        """Hand :func:`pipebot.hil.results.html_report.write_report` to the worker (after the figure it inlines);
         :meth:`result` returns its path."""
         self._send("report", (folder, design), {})
 

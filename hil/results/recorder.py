@@ -13,7 +13,7 @@ numeric columns stay, as packed doubles, for :meth:`Recorder.arrays`.
 - ``can.log`` (candump) and ``can.asc`` (Vector ASCII): python-can's own
   writers open and close them (headers, trailer) and the frame lines are
   formatted here exactly as their ``on_message_received`` formats them
-  (:mod:`hil.results.frame_lines`: building a ``can.Message`` per frame cost
+  (:mod:`pipebot.hil.results.frame_lines`: building a ``can.Message`` per frame cost
   a third of a sil step; a test holds the files byte-equal to python-can's,
   tests/test_recorder_fast.py),
   so any CAN tool opens them. Their timestamps
@@ -23,7 +23,7 @@ numeric columns stay, as packed doubles, for :meth:`Recorder.arrays`.
   can-utils' ``log2asc`` (2020.11, Debian 12) takes a frame whose seconds
   are 0 for the first one and repeats its header before each frame of a
   log's first second (issue 10); an ASC file's ``date`` is the run's start;
-- ``metrics.json`` and ``junit.xml``: see :mod:`hil.results.result_files`.
+- ``metrics.json`` and ``junit.xml``: see :mod:`pipebot.hil.results.result_files`.
 """
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """Scenario files: the built-in ones (hil/robot/scenarios/*.toml), loading one, and overrides (``--set``).
 
-What a scenario holds and the check of a parsed file (:mod:`hil.contract.scenario_schema`, whose docstring
-gives the file format), its keys and their bounds (:mod:`hil.contract.scenario_keys`) are the contract's;
+What a scenario holds and the check of a parsed file (:mod:`pipebot.hil.contract.scenario_schema`, whose docstring
+gives the file format), its keys and their bounds (:mod:`pipebot.hil.contract.scenario_keys`) are the contract's;
 this module finds the text, reads it (at most :data:`MAX_FILE_BYTES` of UTF-8, one line for any failure),
 sets overrides in the parsed TOML (``{"initial.phi_deg": 12.5}``: ``pipebot hil --set``, a sweep's runs)
 and hands it to :func:`validate`, so an override is checked like the file.

@@ -1,6 +1,6 @@
 """Sensor models: the IMU and the three wheel encoders, producing wire integers.
 
-Each sensor measures the plant (:class:`hil.robot.plant.Plant`) once per control
+Each sensor measures the plant (:class:`pipebot.hil.robot.plant.Plant`) once per control
 period and returns the RAW integers the firmware receives, in the design's
 fixed-point formats (``design.json`` ``fixed_point.formats[...]``) and limited
 to the signal's range in the wire schema (``designer.wire.by_name(doc)``, the
@@ -255,7 +255,7 @@ class Sensors:
         self.encoders = Encoders(doc, settings.encoders, self.period_s, np.random.default_rng(enc_seed))
 
     def sample(self, plant: Any) -> SensorFrame:
-        """Read a :class:`hil.robot.plant.Plant` (``state``, ``wheel_angles_rad``, ``wheel_speeds_radps``).
+        """Read a :class:`pipebot.hil.robot.plant.Plant` (``state``, ``wheel_angles_rad``, ``wheel_speeds_radps``).
 
         Raises
         ------

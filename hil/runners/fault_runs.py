@@ -2,7 +2,7 @@
 
 Design from the ``paper`` preset, generate, build, then run each fault
 scenario (hil/robot/scenarios/*.toml with ``[[faults]]``) over each
-transport in lockstep, in worker processes (:class:`hil.runners.run_pool.RunPool`,
+transport in lockstep, in worker processes (:class:`pipebot.hil.runners.run_pool.RunPool`,
 the same pool as ``pipebot reproduce``). Each row: the fault, the behaviour
 its checks expect, what was measured (periods to the safe state and its
 reason, time to recover, frames rejected by reason, corrupted frames

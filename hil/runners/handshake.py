@@ -23,7 +23,7 @@ def handshake(link: Link, wire: Wire, doc: dict[str, Any], v_ref_raw: int, allow
     HashMismatch
         The firmware reports another design (unless ``allow_mismatch``).
     HilError
-        No STATUS within :data:`~hil.contract.waits.HANDSHAKE_TIMEOUT_S`.
+        No STATUS within :data:`~pipebot.hil.contract.waits.HANDSHAKE_TIMEOUT_S`.
     """
     deadline = time.monotonic() + HANDSHAKE_TIMEOUT_S
     while time.monotonic() < deadline:

@@ -2,10 +2,10 @@
 
 For each control step k the harness sends the sensor frames for step k
 (IMU, then WHEELS stamped with STEP = k), then the clock SYNC(STEP = k) that
-runs the firmware's period for step k (:func:`hil.contract.step_messages.step_messages`),
+runs the firmware's period for step k (:func:`pipebot.hil.contract.step_messages.step_messages`),
 waits (bounded) for the TORQUE that answers step k, and only then integrates the plant to
 step k+1. An answer that does not come is a missed step: the wheels hold the
-last command for ``[actuators] hold_periods``, then get zero (:class:`hil.contract.hold.Hold`).
+last command for ``[actuators] hold_periods``, then get zero (:class:`pipebot.hil.contract.hold.Hold`).
 The firmware takes its time from the STEP stamp, so the same scenario gives the same torques on
 every transport, bit for bit.
 
@@ -13,9 +13,9 @@ Before the first step the harness sends the set-point and reads the STATUS
 that answers it (hil/runners/handshake.py): a firmware built from another design is refused.
 
 One loop (:meth:`Lockstep.run`) steps every lockstep run, through a port (hil/contract/port.py):
-a run without faults through :class:`hil.runners.plain_port.PlainPort`, which sends the messages as
+a run without faults through :class:`pipebot.hil.runners.plain_port.PlainPort`, which sends the messages as
 they are, packed by the DBC's structs; a scenario with ``[[faults]]`` through the fault layer
-(:class:`hil.faults.injector.Injector`), which changes them on the way to and from the firmware. The
+(:class:`pipebot.hil.faults.injector.Injector`), which changes them on the way to and from the firmware. The
 loop decodes what comes back one way, on the structs of the DBC (``Wire.decode_answer``'s test, without
 its dicts): the same run, frame for frame, as the reference loop of tests/test_lockstep_lean.py.
 """
@@ -51,7 +51,7 @@ class Patience:
 
     @classmethod
     def of(cls, answer_timeout_s: float) -> Patience:
-        """Misses in a row whose waits add up to :data:`~hil.contract.waits.MAX_SILENCE_S` (at least two)."""
+        """Misses in a row whose waits add up to :data:`~pipebot.hil.contract.waits.MAX_SILENCE_S` (at least two)."""
         return cls(answer_timeout_s, max(2, math.ceil(MAX_SILENCE_S / answer_timeout_s)))
 
     def silence(self, k: int, in_row: int, ts: float) -> HilError:
@@ -161,9 +161,9 @@ def run_lockstep(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
     missed step (counted in ``out.missed_steps``), not the end of the run:
     the wheels keep the last command for ``[actuators] hold_periods``, then
     get zero. Unexpected misses in a row that add up to
-    :data:`~hil.contract.waits.MAX_SILENCE_S` end it.
-    A scenario with ``[[faults]]`` runs through :class:`hil.faults.injector.Injector`,
-    which needs ``far_end`` (:class:`hil.faults.firmware_faults.FarEnd`)
+    :data:`~pipebot.hil.contract.waits.MAX_SILENCE_S` end it.
+    A scenario with ``[[faults]]`` runs through :class:`pipebot.hil.faults.injector.Injector`,
+    which needs ``far_end`` (:class:`pipebot.hil.faults.firmware_faults.FarEnd`)
     to kill and restart the firmware and to load the bit-true model.
 
     Raises

@@ -2,7 +2,7 @@
 
 It packs the step's messages with the DBC's structs directly (:meth:`MessageCodec.encoder_for`: no
 message dicts on the hot path); the bytes are those of ``Wire.encode`` of
-:func:`hil.contract.step_messages.step_messages` (tests/test_wire_fast.py, tests/test_lockstep_lean.py).
+:func:`pipebot.hil.contract.step_messages.step_messages` (tests/test_wire_fast.py, tests/test_lockstep_lean.py).
 """
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from pipebot.hil.robot.sensors import IMU_SIGNALS, WHEEL_SIGNALS
 
 
 class PlainPort:
-    """A :class:`hil.contract.port.Port` without faults over ``link`` (see the module docstring).
+    """A :class:`pipebot.hil.contract.port.Port` without faults over ``link`` (see the module docstring).
 
     Parameters
     ----------

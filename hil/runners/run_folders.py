@@ -33,7 +33,7 @@ def clear_stale_runs(runs_dir: Path, scenarios_owned: Sequence[str], keep: Seque
 
     Only folders this command recognises as its own are removed: named
     :func:`run_folder_name` of one of ``scenarios_owned`` and a known transport
-    (:data:`hil.contract.transports.ALL_TRANSPORTS`), and holding a run's files
+    (:data:`pipebot.hil.contract.transports.ALL_TRANSPORTS`), and holding a run's files
     (:data:`RUN_FILES`). Anything else under ``runs/`` is left as it is, and
     said so in one line. Returns the names removed.
     """

@@ -2,7 +2,7 @@
 
 ``pipebot hil`` and ``pipebot reproduce`` both go through :func:`run`. A sil run
 in lockstep without faults goes through the batched C loop
-(:mod:`hil.runners.sil_fast`), which writes the Python loop's run folder;
+(:mod:`pipebot.hil.runners.sil_fast`), which writes the Python loop's run folder;
 ``TransportOptions.sil_python_loop`` keeps it on the Python loop (the reference).
 """
 from __future__ import annotations
@@ -86,7 +86,7 @@ def open_link(opts: TransportOptions, art: Artifacts, wire: Wire, folder: Path,
               extras: dict[str, Any] | None = None) -> Iterator[Link]:
     """The link to the firmware; starts (and always stops) whatever it needs.
 
-    For pil, ``extras["qemu"]`` receives the :class:`hil.links.pil.qemu.QemuFirmware`
+    For pil, ``extras["qemu"]`` receives the :class:`pipebot.hil.links.pil.qemu.QemuFirmware`
     (its instruction counts are read after the run).
     """
     with contextlib.ExitStack() as stack:

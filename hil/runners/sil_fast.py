@@ -5,7 +5,7 @@ the same firmware application, sensors' quantization, noise streams and plant, i
 with its frame capture on. From what it returns this module writes the run
 folder the Python lockstep loop (hil/runners/lockstep.py) writes: every row, every
 frame in the order the loop books them (a step's frames sent, then those
-received), and the same :class:`~hil.contract.outcome.RunOutcome`, the firmware's
+received), and the same :class:`~pipebot.hil.contract.outcome.RunOutcome`, the firmware's
 STATUS, COUNTERS, REJECTS and SEQUENCE read back from the captured frames as the
 loop reads them. tests/test_sil_fast.py holds the two run folders equal.
 

@@ -50,7 +50,7 @@ def options(channel: str = "vcan0") -> TransportOptions:
 
 
 def load_result(folder: Path) -> RunResult:
-    """A finished run read back from its folder (metrics.json), as :func:`hil.runners.session.run` returned it."""
+    """A finished run read back from its folder (metrics.json), as :func:`pipebot.hil.runners.session.run` returned it."""
     try:
         doc = json.loads((folder / "metrics.json").read_text())
     except (OSError, ValueError) as exc:

@@ -1,7 +1,7 @@
 """The chunks on an existing Dask distributed cluster (``pipebot sweep --dask tcp://HOST:8786``).
 
-The same :class:`~hil.sweep.engines.Chunk` objects as on this machine go to the cluster's workers through
-``distributed.Client.submit``: :func:`~hil.sweep.engines.run_chunk` is a pure function of its chunk, so the
+The same :class:`~pipebot.hil.sweep.engines.Chunk` objects as on this machine go to the cluster's workers through
+``distributed.Client.submit``: :func:`~pipebot.hil.sweep.engines.run_chunk` is a pure function of its chunk, so the
 rows are the same bit for bit. A worker that dies takes its chunks with it; the scheduler runs them again on
 another worker (Dask's ``allowed-failures``, 3 by default), and a chunk that raised is retried
 :data:`RETRIES` times. The rows that come back are counted against the runs sent (the caller checks each

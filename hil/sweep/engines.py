@@ -10,7 +10,7 @@ Engines:
   (bit-identical per robot to ``pipebot hil --transport sil``);
 - ``float``: hil/runners/float_model.py, the plant with the floating-point controller (no firmware, no
   sensors' noise or wire: true states in);
-- ``sil``, ``serial``, ``can``, ``pil``: one :func:`hil.runners.session.run` per run, plots off, in a
+- ``sil``, ``serial``, ``can``, ``pil``: one :func:`pipebot.hil.runners.session.run` per run, plots off, in a
   temporary run folder.
 """
 from __future__ import annotations
@@ -63,7 +63,7 @@ class Chunk:
 
 
 def run_chunk(chunk: Chunk) -> list[dict[str, Any]]:
-    """Every run of ``chunk``: one row each (:func:`hil.sweep.rows.run_row` plus ``index`` and ``run_id``)."""
+    """Every run of ``chunk``: one row each (:func:`pipebot.hil.sweep.rows.run_row` plus ``index`` and ``run_id``)."""
     raw = tomllib.loads(chunk.scenario_text)
     scenarios = [_scenario.validate(_scenario.with_overrides(raw, dict(r.overrides)), chunk.scenario_source)
                  for r in chunk.runs]
@@ -84,7 +84,7 @@ _DESIGNS: dict[str, Any] = {}  # design hash -> designer.design.Design, made onc
 
 
 def design_object(doc: dict[str, Any]):
-    """The :class:`designer.design.Design` behind a design.json (made again from its config, checked by hash)."""
+    """The :class:`pipebot.designer.design.Design` behind a design.json (made again from its config, checked by hash)."""
     h = doc["design_hash"]
     if h not in _DESIGNS:
         from pipebot.designer import config
@@ -160,7 +160,7 @@ def _read_trajectories(path: Path) -> dict[str, np.ndarray] | None:
 # --- batch -------------------------------------------------------------------------------------
 
 def batch_library_path(build_dir: str) -> Path:
-    """Where :func:`hil.batch.clib.batch_library` puts a build folder's library (the sweep builds it first)."""
+    """Where :func:`pipebot.hil.batch.clib.batch_library` puts a build folder's library (the sweep builds it first)."""
     return Path(build_dir) / "fw-gcc" / "libpipebot_batch.so"
 
 

@@ -66,7 +66,7 @@ class DesignEntry:
     config_values: tuple[tuple[str, Any], ...]
     folder: Path
     design: Any = None
-    """The :class:`designer.design.Design` (its exact K, for the float engine)."""
+    """The :class:`pipebot.designer.design.Design` (its exact K, for the float engine)."""
 
     @property
     def path(self) -> Path:

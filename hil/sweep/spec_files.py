@@ -1,6 +1,6 @@
 """SPEC.toml files: the built-in sweep specs (hil/sweep/specs/*.toml), and loading one.
 
-What a spec holds and the check of a parsed one are the contract's (:mod:`hil.contract.sweep_schema`, whose
+What a spec holds and the check of a parsed one are the contract's (:mod:`pipebot.hil.contract.sweep_schema`, whose
 module docstring gives the file format); this module finds the text, reads it (at most
 :data:`~pipebot.hil.contract.sweep_schema.MAX_FILE_BYTES`, one line for any failure) and hands it to the schema
 with the folder its relative paths start from and the built-in scenarios' names.

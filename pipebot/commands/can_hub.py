@@ -1,6 +1,6 @@
 """``pipebot can-hub``: a user-space virtual CAN bus speaking the socketcand protocol (hil/links/can_hub/).
 
-Its options are the hub's own (:func:`hil.links.can_hub.hub_options.add_arguments`, which ``python -m
+Its options are the hub's own (:func:`pipebot.hil.links.can_hub.hub_options.add_arguments`, which ``python -m
 pipebot.hil.links.can_hub`` uses too); that module imports only argparse, so building the parser for any
 other command does not import the hub.
 """

@@ -82,7 +82,7 @@ def pipebot_out(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPat
 def pipebot_design(request: pytest.FixtureRequest) -> Design:
     """The design of ``--pipebot-config FILE`` or ``--pipebot-preset NAME`` (default: paper), made once.
 
-    A :class:`designer.design.Design`: ``.doc`` is design.json (``doc["pid"]["torque_limit_Nm"]``, ...),
+    A :class:`pipebot.designer.design.Design`: ``.doc`` is design.json (``doc["pid"]["torque_limit_Nm"]``, ...),
     ``.hash`` its design hash, ``.lqr.K`` the gain, ``.pid`` the discretized PID coefficients.
     """
     from pipebot.designer import config

@@ -1,6 +1,6 @@
 """The firmware under test, built once per session per compiler and per target.
 
-It is built by :func:`designer.firmware_build.build_firmware`, exactly as ``pipebot build`` and
+It is built by :func:`pipebot.designer.firmware_build.build_firmware`, exactly as ``pipebot build`` and
 ``pipebot hil`` build it (firmware/Makefile), into one build folder: the host program and SIL library per
 compiler in ``fw-gcc/``, ``fw-clang/``, the Cortex-M image per core in ``fw-cortex-m3/``. Each is made on
 first use, so a session over sil never waits for the ARM toolchain.

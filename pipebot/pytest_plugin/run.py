@@ -1,7 +1,7 @@
 """One ``pipebot_hil(...)`` call: the scenario built, the firmware chosen, the run made as ``pipebot hil`` makes it.
 
-The run goes through :func:`hil.runners.session.run`, the function ``pipebot hil`` calls, with the same
-:class:`~hil.runners.session.TransportOptions`, inside :func:`hil.contract.interrupt.stop_on_signals` as
+The run goes through :func:`pipebot.hil.runners.session.run`, the function ``pipebot hil`` calls, with the same
+:class:`~pipebot.hil.runners.session.TransportOptions`, inside :func:`pipebot.hil.contract.interrupt.stop_on_signals` as
 there: Ctrl-C or SIGTERM stops the firmware, writes the run folder and ends the session (Interrupted is a
 KeyboardInterrupt).
 """

@@ -1,10 +1,10 @@
 """What ``pipebot_hil(scenario=..., faults=..., **overrides)`` runs: a validated Scenario.
 
 The scenario is a built-in name, a TOML file, a dict of the same keys as a scenario file, or a
-:class:`hil.robot.scenario.Scenario`. ``overrides`` are scenario keys: a table (``initial={"phi_deg": -10}``)
+:class:`pipebot.hil.robot.scenario.Scenario`. ``overrides`` are scenario keys: a table (``initial={"phi_deg": -10}``)
 is merged key by key into the scenario's own, any other value replaces it; ``faults`` are appended to the
 scenario's own ``[[faults]]``. The result is validated exactly as a scenario file is
-(:func:`hil.robot.scenario.validate`), so a bad key is the same one line as in ``pipebot hil``.
+(:func:`pipebot.hil.robot.scenario.validate`), so a bad key is the same one line as in ``pipebot hil``.
 """
 from __future__ import annotations
 

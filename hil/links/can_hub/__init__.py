@@ -9,27 +9,27 @@ order, as on a bus. Each channel name is its own bus; a channel exists while
 somebody has it open.
 
 One idea per module (import each from its module; this package re-exports nothing,
-so the CLI's parser can read :mod:`~hil.links.can_hub.hub_options` without the hub):
+so the CLI's parser can read :mod:`~pipebot.hil.links.can_hub.hub_options` without the hub):
 
-- :mod:`~hil.links.can_hub.element_reader` -- the byte stream cut into
+- :mod:`~pipebot.hil.links.can_hub.element_reader` -- the byte stream cut into
   elements, with its bounds; one small stateful scanner.
-- :mod:`~hil.links.can_hub.protocol` -- the wire text (its docstring pins it):
+- :mod:`~pipebot.hil.links.can_hub.protocol` -- the wire text (its docstring pins it):
   command parsing, frame formatting; pure.
-- :mod:`~hil.links.can_hub.client` -- one connection: the handshake state
+- :mod:`~pipebot.hil.links.can_hub.client` -- one connection: the handshake state
   machine (nobus, bcm, raw) and its byte buffers.
-- :mod:`~hil.links.can_hub.bus` -- delivery of each frame to the other
+- :mod:`~pipebot.hil.links.can_hub.bus` -- delivery of each frame to the other
   rawmode clients of its channel, and the frame counters.
-- :mod:`~hil.links.can_hub.limits` -- what one client may cost, and the
+- :mod:`~pipebot.hil.links.can_hub.limits` -- what one client may cost, and the
   reasons a connection is closed.
-- :mod:`~hil.links.can_hub.serving_loop` -- what the serving thread does:
+- :mod:`~pipebot.hil.links.can_hub.serving_loop` -- what the serving thread does:
   accept, read, relay, flush, the timers.
-- :mod:`~hil.links.can_hub.server` -- :class:`~hil.links.can_hub.server.CanHub`:
+- :mod:`~pipebot.hil.links.can_hub.server` -- :class:`~pipebot.hil.links.can_hub.server.CanHub`:
   start and stop with bounded waits, the counters.
-- :mod:`~hil.links.can_hub.stats` -- :class:`~hil.links.can_hub.stats.HubStats`,
-  :class:`~hil.links.can_hub.stats.ClientInfo`.
-- :mod:`~hil.links.can_hub.hub_options` -- the command line's options, declared
+- :mod:`~pipebot.hil.links.can_hub.stats` -- :class:`~pipebot.hil.links.can_hub.stats.HubStats`,
+  :class:`~pipebot.hil.links.can_hub.stats.ClientInfo`.
+- :mod:`~pipebot.hil.links.can_hub.hub_options` -- the command line's options, declared
   once for ``pipebot can-hub`` and ``python -m pipebot.hil.links.can_hub``.
-- :mod:`~hil.links.can_hub.serve` -- serving until a signal (both commands).
+- :mod:`~pipebot.hil.links.can_hub.serve` -- serving until a signal (both commands).
 
 Behaviour, and where it differs from a real socketcand
 ------------------------------------------------------
@@ -55,11 +55,11 @@ Behaviour, and where it differs from a real socketcand
 - Hostile or broken clients cost themselves, never the hub or the bus
   (docs/can-hub.md has the figures):
 
-  - a client is served at most :data:`~hil.links.can_hub.limits.TURN_BYTES`
+  - a client is served at most :data:`~pipebot.hil.links.can_hub.limits.TURN_BYTES`
     (4 KiB) per turn of the loop, round robin, so a flood of bytes from one
     client delays the others' frames by a bounded time;
-  - an element that reaches :data:`~hil.links.can_hub.element_reader.MAX_COMMAND` bytes without its ``>``, or
-    more than :data:`~hil.links.can_hub.limits.MAX_ERRORS_PER_S` (64)
+  - an element that reaches :data:`~pipebot.hil.links.can_hub.element_reader.MAX_COMMAND` bytes without its ``>``, or
+    more than :data:`~pipebot.hil.links.can_hub.limits.MAX_ERRORS_PER_S` (64)
     malformed elements in one second, closes that client's connection;
   - a connection that has not sent ``< open CHANNEL >`` within
     ``handshake_timeout`` (5 s) is closed; at ``max_clients`` (64) open
@@ -70,7 +70,7 @@ Behaviour, and where it differs from a real socketcand
     the cap is what bounds the hub's memory;
   - a client that does not read loses the newest frames once ``out_limit``
     bytes (256 KiB) are queued for it, beside a kernel send buffer fixed at
-    :data:`~hil.links.can_hub.limits.SNDBUF` (counted in
+    :data:`~pipebot.hil.links.can_hub.limits.SNDBUF` (counted in
     :attr:`HubStats.frames_dropped` and :attr:`ClientInfo.dropped`, like a
     SocketCAN receive-queue overflow); it stays connected, gets the frames
     that come once it reads again, and never slows the bus for the others;

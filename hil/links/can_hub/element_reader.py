@@ -1,7 +1,7 @@
 """Cutting a client's byte stream into the bodies of its ``<`` ... ``>`` elements, whatever the ``recv`` boundaries.
 
 One small stateful scanner (:class:`ElementReader`); what an element says is
-:mod:`hil.links.can_hub.protocol`'s business. Its bounds are what keep a
+:mod:`pipebot.hil.links.can_hub.protocol`'s business. Its bounds are what keep a
 hostile client from costing the hub memory or time: at most
 :data:`MAX_COMMAND` bytes kept between two reads, linear work per read.
 """

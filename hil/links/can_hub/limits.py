@@ -1,7 +1,7 @@
 """What one client may cost the hub, and the reasons the hub closes a connection (docs/can-hub.md).
 
 The limits bound the harm a hostile or broken client can do to the others and to the hub's memory;
-the reasons are the keys of :attr:`hil.links.can_hub.stats.HubStats.disconnected`.
+the reasons are the keys of :attr:`pipebot.hil.links.can_hub.stats.HubStats.disconnected`.
 """
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ WARNINGS_PER_S = 20
 
 OVERLONG = "overlong element"
 """Why the hub closed a connection (the keys of :attr:`HubStats.disconnected`): an element
-reached :data:`~hil.links.can_hub.element_reader.MAX_COMMAND` bytes without its ``>``."""
+reached :data:`~pipebot.hil.links.can_hub.element_reader.MAX_COMMAND` bytes without its ``>``."""
 TOO_MANY_ERRORS = "too many errors"
 """More than :data:`MAX_ERRORS_PER_S` malformed elements in one second."""
 HANDSHAKE_TIMEOUT = "handshake timeout"

@@ -1,7 +1,7 @@
 """The socketcand protocol as the hub speaks it: the commands it reads, the frames it writes.
 
 Pure functions; no sockets, no clock (the caller passes the timestamp). Cutting
-the byte stream into elements is :mod:`hil.links.can_hub.element_reader`. This is the wire text the C driver
+the byte stream into elements is :mod:`pipebot.hil.links.can_hub.element_reader`. This is the wire text the C driver
 (firmware/ports/posix/pb_socketcand_proto.c) must produce and parse.
 
 Wire protocol

@@ -25,7 +25,7 @@ def run(args: argparse.Namespace) -> int:
     Parameters
     ----------
     args : argparse.Namespace
-        Parsed options from :func:`hil.links.can_hub.hub_options.add_arguments`.
+        Parsed options from :func:`pipebot.hil.links.can_hub.hub_options.add_arguments`.
 
     Returns
     -------

@@ -31,7 +31,7 @@ class CanHub:
     max_clients : int
         Most connections open at once. A new one beyond it closes the oldest
         connection that has not opened a channel yet (counted as
-        :data:`~hil.links.can_hub.limits.EVICTED`); if every one has, the new one is closed at once
+        :data:`~pipebot.hil.links.can_hub.limits.EVICTED`); if every one has, the new one is closed at once
         (counted in :attr:`HubStats.rejected`).
     out_limit : int
         Most bytes queued for one client. A frame that does not fit is not
@@ -45,15 +45,15 @@ class CanHub:
         the package notes); ``0`` disables the hold.
     handshake_timeout : float
         Seconds a connection may stay without ``< open CHANNEL >``; then it
-        is closed (counted as :data:`~hil.links.can_hub.limits.HANDSHAKE_TIMEOUT`).
+        is closed (counted as :data:`~pipebot.hil.links.can_hub.limits.HANDSHAKE_TIMEOUT`).
 
     Notes
     -----
     Memory is bounded by the limits: per connection at most ``out_limit``
-    bytes queued, :data:`~hil.links.can_hub.element_reader.MAX_COMMAND` bytes of an
-    unfinished element and one turn's :data:`~hil.links.can_hub.limits.TURN_BYTES`, for at most
+    bytes queued, :data:`~pipebot.hil.links.can_hub.element_reader.MAX_COMMAND` bytes of an
+    unfinished element and one turn's :data:`~pipebot.hil.links.can_hub.limits.TURN_BYTES`, for at most
     ``max_clients`` connections (16 MiB of queues with the defaults), and
-    in the kernel, a send buffer of :data:`~hil.links.can_hub.limits.SNDBUF` (doubled) per connection.
+    in the kernel, a send buffer of :data:`~pipebot.hil.links.can_hub.limits.SNDBUF` (doubled) per connection.
 
     Examples
     --------

@@ -7,7 +7,7 @@ iteration that read it, with no task or callback hop: read, parse, append to eac
 order without locks. What it does with each command, and where that differs from a real socketcand,
 is in the package notes (hil/links/can_hub/__init__.py); what a client may cost it, and why it closes
 a connection, in hil/links/can_hub/limits.py. Starting and stopping the thread is
-:class:`hil.links.can_hub.server.CanHub`'s.
+:class:`pipebot.hil.links.can_hub.server.CanHub`'s.
 """
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ class ServingLoop:
     Parameters
     ----------
     max_clients, out_limit, rawmode_grace, handshake_timeout
-        As :class:`hil.links.can_hub.server.CanHub` takes them (checked there).
+        As :class:`pipebot.hil.links.can_hub.server.CanHub` takes them (checked there).
 
     Every attribute but :attr:`stopping` is written by the serving thread only; :meth:`stats` and
     :meth:`clients` read them from any thread.
@@ -96,7 +96,7 @@ class ServingLoop:
         self._listener = listener
 
     def stats(self) -> HubStats:
-        """A snapshot of the counters (see :meth:`hil.links.can_hub.server.CanHub.stats`)."""
+        """A snapshot of the counters (see :meth:`pipebot.hil.links.can_hub.server.CanHub.stats`)."""
         bus = self._bus
         clients = list(self._clients.values())
         return HubStats(clients=len(clients), clients_total=self._n_total,

@@ -32,14 +32,14 @@ class HubStats:
         was, for diagnosis.
     disconnected : dict[str, int]
         Connections the hub closed, by reason (the reasons are the
-        constants of :mod:`hil.links.can_hub.server`: ``"overlong element"``,
+        constants of :mod:`pipebot.hil.links.can_hub.server`: ``"overlong element"``,
         ``"too many errors"``, ``"handshake timeout"``, ``"evicted"``,
         ``"internal error"``). Clients that left on their own are not in it.
     queued : int
         Bytes queued to all clients now (each at most ``out_limit``).
     buffered : int
         Bytes of unfinished elements held for all clients now (each at most
-        :data:`~hil.links.can_hub.element_reader.MAX_COMMAND`).
+        :data:`~pipebot.hil.links.can_hub.element_reader.MAX_COMMAND`).
     """
 
     clients: int = 0

@@ -11,12 +11,12 @@ over the serial framing::
 
 One idea per module (import each from its module; this package re-exports nothing):
 
-- :mod:`~hil.links.pil.frames` -- the port's own frames (PIL_HELLO, PIL_CYCLES,
+- :mod:`~pipebot.hil.links.pil.frames` -- the port's own frames (PIL_HELLO, PIL_CYCLES,
   PIL_FAULT, PIL_UNEXPECTED), the cycle counts paired with their steps, ticks
   to instructions;
-- :mod:`~hil.links.pil.cycle_port` -- the pyserial port with a tap that picks
+- :mod:`~pipebot.hil.links.pil.cycle_port` -- the pyserial port with a tap that picks
   those frames out of what it receives;
-- :mod:`~hil.links.pil.cpu_claim` -- QEMU on a CPU of its own (a lock file per CPU);
-- :mod:`~hil.links.pil.qemu` -- the QEMU process: start on a free TCP port,
+- :mod:`~pipebot.hil.links.pil.cpu_claim` -- QEMU on a CPU of its own (a lock file per CPU);
+- :mod:`~pipebot.hil.links.pil.qemu` -- the QEMU process: start on a free TCP port,
   handshake, stop with bounded waits.
 """

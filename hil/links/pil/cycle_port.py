@@ -1,7 +1,7 @@
 """The pyserial port of the PIL link, seen through a tap that picks the PIL frames out of what it receives.
 
 QEMU's UART passes the guest's bytes on one at a time, so an answer arrives in
-pieces; the port is read with :func:`hil.links.serial_link.read_available`
+pieces; the port is read with :func:`pipebot.hil.links.serial_link.read_available`
 (every byte already there in one ``recv``), not pyserial's
 ``read(max(1, in_waiting))``, which on ``socket://`` wakes once per byte
 (benchmarks/bench_pil_link.py: the harness beside a minimal loop on the same link).
@@ -25,7 +25,7 @@ class CyclePort:
     answers, and raises :class:`FirmwareFault` on a fault frame. Everything
     else a pyserial port has is passed through.
 
-    :meth:`read_available` is what :class:`hil.links.SerialLink` reads with
+    :meth:`read_available` is what :class:`pipebot.hil.links.SerialLink` reads with
     when the port has it: whole bursts from the socket (:func:`read_available`),
     not a byte per wake-up. :attr:`reads` counts the reads that returned bytes
     (fewer than the bytes: what tests/test_pil.py bounds).

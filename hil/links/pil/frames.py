@@ -29,10 +29,10 @@ framing but with ids the DBC does not use, which the harness ignores:
   its ``-icount`` clock, not of the reading.
 - ``0x7D PIL_FAULT`` / ``0x7C PIL_UNEXPECTED``: the firmware faulted and
   stopped; reading them raises :class:`FirmwareFault` (a
-  :class:`hil.contract.run_errors.LinkError`, so a run records it and keeps its results).
+  :class:`pipebot.hil.contract.run_errors.LinkError`, so a run records it and keeps its results).
 
 :func:`cycles_from_frame_log` reads the counts from a frame log written with
-``frame_log=`` (``t_s dir hex`` lines, as :func:`hil.links.serial_link.read_frame_log`
+``frame_log=`` (``t_s dir hex`` lines, as :func:`pipebot.hil.links.serial_link.read_frame_log`
 reads them).
 """
 from __future__ import annotations
@@ -157,7 +157,7 @@ def cycles_from_frame_log(path: str | Path, wire=None) -> list[tuple[int, int]]:
     """``(STEP, ticks)`` from the received frames of a frame log (``t_s dir hex`` lines).
 
     The log must hold the PIL frames: :class:`CyclePort`'s ``frame_log`` does;
-    :class:`hil.links.SerialLink`'s keeps only the DBC's messages.
+    :class:`pipebot.hil.links.SerialLink`'s keeps only the DBC's messages.
     """
     parser = FrameParser()
     frames: list[Frame] = []

@@ -4,7 +4,7 @@
 (or the M4 image on ``mps2-an386``) with UART0 on a TCP socket, and opens it
 with pyserial (``socket://127.0.0.1:PORT``), so the harness talks to the
 microcontroller build exactly as to the host program: wrap its port (a
-:class:`hil.links.pil.cycle_port.CyclePort`) in :class:`hil.links.serial_link.SerialLink`.
+:class:`pipebot.hil.links.pil.cycle_port.CyclePort`) in :class:`pipebot.hil.links.serial_link.SerialLink`.
 
 The TCP port has TCP_NODELAY on both ends (QEMU's ``nodelay=on``, and
 :func:`_no_delay` on pyserial's socket): without it a lockstep step takes
