@@ -98,3 +98,17 @@ def test_a_fresh_venv_with_the_wheel_imports_pipebot_and_nothing_else_of_ours(wh
                        cwd=tmp_path, env=env)
     assert r.returncode == 0, r.stdout + r.stderr
     assert Path(r.stdout.strip()).is_relative_to(Path(site) / "pipebot")
+
+
+def test_a_checkout_on_the_path_imports_its_own_folders_under_pipebot(tmp_path):
+    """Not installed (``python -S``: no site-packages), a checkout's top on sys.path still gives pipebot.*:
+    pipebot/__init__.py searches the repository's top for designer/, hil/, common/, templates/, firmware/."""
+    probe = ("import sys; sys.path.insert(0, sys.argv[1])\n"
+             "import pipebot.designer, pipebot.hil.contract.transports, pipebot.common.errors, pipebot.templates\n"
+             "print(pipebot.designer.__file__); print(pipebot.templates.__file__)\n")
+    r = subprocess.run([sys.executable, "-S", "-c", probe, str(ctools.REPO)], capture_output=True, text=True,
+                       timeout=60, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    designer, templates = (Path(line) for line in r.stdout.split())
+    assert designer == ctools.REPO / "designer" / "__init__.py"
+    assert templates == ctools.REPO / "templates" / "__init__.py"
