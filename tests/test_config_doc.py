@@ -12,7 +12,7 @@ import pytest
 from pipebot.designer import config
 from pipebot.common.errors import ConfigError
 from pipebot.hil.contract import fault_schema as spec
-from pipebot.hil.results.metrics import MetricOptions
+from pipebot.hil.contract.checks import MetricOptions
 from pipebot.hil.robot import scenario
 from pipebot.hil.robot.sensors import EncoderSettings, ImuSettings
 from pipebot import cli

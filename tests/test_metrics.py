@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from pipebot.hil.results.metrics import METRICS, Check, MetricOptions, Trajectory, compute, evaluate
+from pipebot.hil.contract.checks import METRICS, Check, MetricOptions
+from pipebot.hil.results.metrics import Trajectory, compute, evaluate
 
 DT = 1e-4
 

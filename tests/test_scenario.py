@@ -10,7 +10,7 @@ import pytest
 from pipebot.common.errors import UserError
 from pipebot.designer.model import RobotParams
 from pipebot.hil.robot import scenario
-from pipebot.hil.results.metrics import CHECK_METRICS
+from pipebot.hil.contract.checks import CHECK_METRICS
 from pipebot.hil.robot.scenario import ScenarioError
 
 TABLE_4 = {"paper-1": (0.1, -10.0, 10.0), "paper-2": (0.3, 20.0, 20.0), "paper-3": (0.5, -23.0, -25.0)}

@@ -10,7 +10,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from pipebot.hil.results.metrics import METRICS
+from pipebot.hil.contract.checks import METRICS
 from pipebot.hil.robot import scenario
 from pipebot.hil.runners import float_model
 from pipebot.hil.sweep import spec_files as specs

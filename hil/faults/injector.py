@@ -32,7 +32,7 @@ from pipebot.hil.contract.outcome import RunOutcome
 from pipebot.hil.contract.port import Link, MessageLog, Msg
 from pipebot.hil.contract.step_messages import clock_message, setpoint_message, step_messages
 from pipebot.hil.contract.waits import ANSWER_TIMEOUT_S
-from pipebot.hil.faults import fault_metrics as checks
+from pipebot.hil.faults.fault_metrics import Book
 from pipebot.hil.faults.link_faults import ByteStreamModel, Frame, Pipeline
 from pipebot.hil.faults.sensor_faults import SensorFaults
 from pipebot.hil.faults.shadow import Shadow
@@ -93,7 +93,7 @@ class Injector:
             far_end.check_killable()
         self.lib = far_end.library()
         self.shadow: Shadow | None = self._new_shadow()
-        self.book_ = checks.Book(doc, plan, period_s, n_steps, wire.scale("TORQUE", "TAU1"),
+        self.book_ = Book(doc, plan, period_s, n_steps, wire.scale("TORQUE", "TAU1"),
                                  scenario.metric_options.angle_tol_deg)
         self.down = False
         self.stats_down = 0

@@ -5,7 +5,7 @@ A trajectory is sampled once per control period: at ``t_k`` the plant state
 ``[t_k, t_{k+1})``, and the set-point ``V_d(t_k)``. :func:`compute` returns a
 flat, JSON-ready dict (floats, or ``None`` where a metric does not exist,
 e.g. a settling time of a signal that never settles). Its keys are exactly
-:data:`METRICS`.
+:data:`~pipebot.hil.contract.checks.METRICS`.
 
 Definitions (the tolerances are :class:`MetricOptions`; defaults in brackets)
 ---------------------------------------------------------------------------
@@ -59,10 +59,9 @@ from typing import Any, Callable, Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
-# the vocabulary (names, tolerances, comparisons) is the contract's; importers of it here get the same objects
-from pipebot.hil.contract.checks import CHECK_METRICS, COMPARISONS, METRICS, Check, MetricOptions
+from pipebot.hil.contract.checks import COMPARISONS, Check, MetricOptions
 
-__all__ = ["CHECK_METRICS", "METRICS", "Check", "CheckResult", "MetricOptions", "Trajectory", "compute", "evaluate"]
+__all__ = ["CheckResult", "Trajectory", "compute", "evaluate"]
 
 
 @dataclass(frozen=True)

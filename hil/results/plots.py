@@ -18,7 +18,7 @@ if TYPE_CHECKING:
     import numpy as np
     from matplotlib.figure import Figure
 
-    from pipebot.hil.results.metrics import Check
+    from pipebot.hil.contract.checks import Check
 
 PLOT_CHOICES = ("all", "summary", "none")
 """``--plots``: every run's figure and the summary, the summary only, or no figure."""

@@ -18,7 +18,7 @@ from typing import Any
 
 from pipebot.common.fileio import write_atomic
 from pipebot.hil.contract.transports import TRANSPORTS
-from pipebot.hil.results.metrics import METRICS
+from pipebot.hil.contract.checks import METRICS
 from pipebot.hil.sweep.plan import Plan, rerun_command
 
 LEAD = ("outcome", "passed", "stayed_in_run", "states", "peak_torque_Nm", "saturation_s", "sat_steps",

@@ -10,7 +10,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from pipebot.hil.results.metrics import METRICS, CheckResult, Trajectory, compute, evaluate
+from pipebot.hil.contract.checks import METRICS
+from pipebot.hil.results.metrics import CheckResult, Trajectory, compute, evaluate
 from pipebot.hil.robot.scenario import Scenario
 
 OUTCOMES = ("stabilized", "saturated", "failed")

@@ -38,7 +38,6 @@ reads them).
 from __future__ import annotations
 
 import math
-import statistics
 import struct
 from dataclasses import dataclass
 from fractions import Fraction
@@ -165,11 +164,3 @@ def cycles_from_frame_log(path: str | Path, wire=None) -> list[tuple[int, int]]:
         if direction == "rx":
             frames.extend(parser.feed(raw))
     return cycles_from_frames(frames, wire)
-
-
-def summarize(instructions: Iterable[int]) -> dict[str, float]:
-    """min / median / max / n of a list of counts."""
-    v = list(instructions)
-    if not v:
-        return {"n": 0}
-    return {"n": len(v), "min": min(v), "median": statistics.median(v), "max": max(v)}
