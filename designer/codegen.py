@@ -19,7 +19,7 @@ from typing import Any
 
 import jinja2
 
-from pipebot.designer import wire
+from pipebot.designer import generator_stamp, wire
 from pipebot.designer.design_file import short_hash
 from pipebot.common.errors import UserError
 from pipebot.common.fileio import write_atomic
@@ -41,7 +41,7 @@ OUTPUTS = {
 # budgets the same rates (tests/test_dbc_attributes.py holds the two equal). A message not named here is
 # sent on an event: SETPOINT when the set-point or the mode changes.
 SEND_EVERY_PERIODS = {"IMU": 1, "WHEELS": 1, "SYNC": 1, "TORQUE": 1, "STATUS": 10,
-                      "COUNTERS": 100, "REJECTS": 100, "SEQUENCE": 100}
+                      "COUNTERS": 100, "REJECTS": 100, "SEQUENCE": 100, "GUARDS": 100}
 
 
 def cycle_times_ms(doc: dict[str, Any]) -> dict[str, int]:
@@ -156,6 +156,10 @@ def context(doc: dict[str, Any]) -> dict[str, Any]:
         Macro("PB_ANGLE_RAW_LIMIT", f"({wire.angle_fault_limit(doc)})",
               f"|phi|, |psi| <= {cfg['ranges']['angle_rad']:g} rad, the design range (at most the word's top "
               "- 1: a saturated reading is beyond it); |raw| > limit -> FAULT OUT_OF_RANGE"),
+        Macro("PB_STAMP_WINDOW", f"{wire.STAMP_WINDOW}u", "a STEP more than this many periods from the last "
+              "accepted is rejected (GUARDS.FAR_STEP): pb_app.h, Stamps"),
+        Macro("PB_STAMP_RESYNC", f"{wire.STAMP_RESYNC}u", "so many far STEPs in a row, each 1..PB_STAMP_WINDOW "
+              "ahead of the one before, are adopted (GUARDS.RESYNCS)"),
     ]
     return {
         "generator": doc["generator"],
@@ -202,4 +206,8 @@ def generate(doc: dict[str, Any], out_dir: str | Path) -> dict[Path, int]:
         except OSError as exc:
             raise UserError(f"{path}: cannot write ({exc.strerror or exc.__class__.__name__})") from None
         written[path] = len(text.encode())
+    try:
+        generator_stamp.stamp(out)  # not in ``written``: the generator's mark, not a source
+    except OSError as exc:
+        raise UserError(f"{out / generator_stamp.STAMP}: cannot write ({exc.strerror or exc.__class__.__name__})") from None
     return written

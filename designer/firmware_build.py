@@ -18,6 +18,7 @@ from typing import Any
 
 from pipebot.common.errors import UserError
 from pipebot.common.paths import DEFAULT_BUILD_DIR
+from pipebot.designer import generator_stamp
 
 MAKE_TIMEOUT_S = 300.0
 CORTEX_M_TARGETS = ("cortex-m3", "cortex-m4")
@@ -77,8 +78,9 @@ def ctrl_make_args(ctrl: str) -> tuple[str, list[str]]:
 def ensure_generated(doc: dict[str, Any], build: Path) -> tuple[Path, bool]:
     """``build/generated`` rendered from ``doc``, unless it already is.
 
-    Rendered only when the design hash in its pb_design.h is not ``doc``'s, so make's
-    timestamps hold and only what changed is rebuilt.
+    Rendered only when the design hash in its pb_design.h is not ``doc``'s or another generator rendered it
+    (:mod:`pipebot.designer.generator_stamp`), so make's timestamps hold and only what
+    changed is rebuilt.
 
     Parameters
     ----------
@@ -93,11 +95,11 @@ def ensure_generated(doc: dict[str, Any], build: Path) -> tuple[Path, bool]:
         The generated folder, and whether it was rendered now.
     """
     gen = build / "generated"
-    regenerated = generated_hash(gen) != doc["design_hash"]
+    regenerated = generated_hash(gen) != doc["design_hash"] or not generator_stamp.current(gen)
     if regenerated:
         from pipebot.designer.codegen import generate  # jinja2 and the templates: only when rendering
 
-        generate(doc, gen)
+        generate(doc, gen)  # it stamps the folder with its generator
     return gen, regenerated
 
 

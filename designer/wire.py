@@ -15,10 +15,25 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+# How DESIGN_HASH reads (its DBC comment) when a document has no hash of its own: the paper design's.
+_HASH_EXAMPLE = "5e954fdb"
+
 # Supervisor states and reasons: the STATUS message's value tables.
 STATES = ("INIT", "RUN", "SAFE", "FAULT")
 REASONS = ("NONE", "IMU_TIMEOUT", "WHEELS_TIMEOUT", "LINK_TIMEOUT", "OUT_OF_RANGE", "RESET", "SETPOINT_TIMEOUT")
 MODES = ("RUN", "RESET")
+
+# The stamps' window and resynchronisation (firmware/app/pb_app.h, "Stamps"; pb_design.h PB_STAMP_WINDOW,
+# PB_STAMP_RESYNC). A WHEELS or SYNC STEP more than STAMP_WINDOW periods ahead of (or behind) the last
+# accepted one is no lost-frames gap: the lockstep harness leaves a gap only of the frames lost between two
+# answers, and the longest cut a fault scenario makes here is 100 periods (hil/robot/scenarios/link-cut.toml
+# at 1 kHz), so 256 leaves room and still refuses a stranger's frame 257 or more periods off. Such a stamp is
+# rejected and counted (GUARDS.FAR_STEP), never adopted, unless STAMP_RESYNC of them in a row agree with each
+# other (each 1..STAMP_WINDOW ahead of the one before): then the harness truly jumped (it restarted its
+# count), and the last of them is adopted as a new reference (GUARDS.RESYNCS). So a single stranger frame
+# costs no period, and a real jump costs STAMP_RESYNC - 1 periods unanswered.
+STAMP_WINDOW = 256
+STAMP_RESYNC = 3
 
 
 @dataclass(frozen=True)
@@ -127,6 +142,7 @@ def messages(doc: dict[str, Any]) -> list[Message]:
     cfg = doc["inputs"]["config"]
     rng, limit = cfg["ranges"], cfg["control"]["torque_limit_Nm"]
     beyond = f"beyond +-{rng['angle_rad']:g} rad (the design range) -> FAULT"
+    hash8 = str(doc.get("design_hash") or _HASH_EXAMPLE)[:8]  # this design's, read as in design.json
     msgs = [
         Message("IMU", 0x110, "HARNESS", (
             _full_word("PHI", 0, f["phi"], "rad", f"tilt about y, phi (Fig. 2b); {beyond}"),
@@ -138,7 +154,9 @@ def messages(doc: dict[str, Any]) -> list[Message]:
             *(_scaled(f"OMEGA{i}", 2 * (i - 1), f["omega"], rng["wheel_speed_radps"], "rad/s",
                       f"wheel {i} speed from its encoder (Fig. 3)") for i in (1, 2, 3)),
             _u("STEP", 6, 16, "", "this stream's sequence stamp: the step k sampled, modulo 2^16; "
-               "a gap is counted in SEQ_GAPS, a repeat or an older stamp is dropped"),
+               f"1..{STAMP_WINDOW} ahead of the last is new (a gap is counted in SEQ_GAPS), a repeat or "
+               f"1..{STAMP_WINDOW} behind is dropped; any other is rejected (GUARDS.FAR_STEP) unless "
+               f"{STAMP_RESYNC} in a row agree with each other (then adopted: GUARDS.RESYNCS)"),
         ), "wheel speeds; a watched stream"),
         Message("SETPOINT", 0x112, "HARNESS", (
             _scaled("V_REF", 0, f["v_ref"], rng["velocity_mps"], "m/s", "desired robot velocity V_d (Table 4)"),
@@ -150,7 +168,9 @@ def messages(doc: dict[str, Any]) -> list[Message]:
         # it last. Realtime sends none (the firmware's timer is the clock).
         Message("SYNC", 0x113, "HARNESS", (
             _u("STEP", 0, 16, "", "run the control period of step k = STEP, modulo 2^16 (simulated time "
-               "k*T_s); a gap of m counts m periods without data, a repeat or an older STEP runs none"),
+               f"k*T_s); a gap of m < {STAMP_WINDOW} counts m periods without data, a repeat or an older STEP "
+               f"runs none; a STEP more than {STAMP_WINDOW} off runs none (GUARDS.FAR_STEP) unless "
+               f"{STAMP_RESYNC} in a row agree (then adopted after a SAFE period: GUARDS.RESYNCS)"),
         ), "lockstep clock (as CANopen SYNC): sent after the step's IMU and WHEELS"),
         Message("TORQUE", 0x120, "FIRMWARE", (
             *(_scaled(f"TAU{i}", 2 * (i - 1), f["tau"], limit, "N*m", f"wheel {i} torque command")
@@ -162,7 +182,9 @@ def messages(doc: dict[str, Any]) -> list[Message]:
             _u("REASON", 1, 8, "", "why the supervisor is in this state", REASONS),
             _u("FLAGS", 2, 8, "", "bit 0: a torque saturated; bit 1: an integrator clamped"),
             _u("HEARTBEAT", 3, 8, "", "increments with every STATUS"),
-            _u("DESIGN_HASH", 4, 32, "", "first 32 bits of the design hash the firmware was built from"),
+            _u("DESIGN_HASH", 4, 32, "", "first 32 bits of the design hash the firmware was built from; "
+               f"hex: the first 8 hex digits of the design hash, e.g. {hash8} (a decimal reader shows "
+               f"{int(hash8, 16)}: print it as %08x)"),
         ), "supervisor status and heartbeat; " + safe_state_rule(doc)),
         Message("COUNTERS", 0x122, "FIRMWARE", (
             _u("RX_OK", 0, 16, "", "messages accepted"),
@@ -172,16 +194,28 @@ def messages(doc: dict[str, Any]) -> list[Message]:
         ), "link and timing counters (wrap at 2^16)"),
         Message("REJECTS", 0x123, "FIRMWARE", (
             _u("BAD_FRAME", 0, 16, "", "serial frames dropped: COBS, CRC, size"),
-            _u("UNKNOWN_ID", 2, 16, "", "messages with an id not in this database"),
+            _u("UNKNOWN_ID", 2, 16, "", "messages with an id not in this database (the firmware's own "
+               "ids count in GUARDS.OWN_ID)"),
             _u("BAD_LENGTH", 4, 16, "", "messages whose length is not the DLC"),
             _u("OUT_OF_RANGE", 6, 16, "", "messages with a signal outside its [min|max]"),
         ), "rejections by reason"),
         Message("SEQUENCE", 0x124, "FIRMWARE", (
             _u("DUPLICATES", 0, 16, "", "dropped as repeats: a serial sequence number, a WHEELS or SYNC STEP"),
-            _u("LATE", 2, 16, "", "dropped as older than the last: a WHEELS or SYNC STEP (within 2^15)"),
+            _u("LATE", 2, 16, "", f"dropped as older than the last: a WHEELS or SYNC STEP 1..{STAMP_WINDOW} "
+               "behind"),
             _u("MISSED_PERIODS", 4, 16, "", "lockstep periods never clocked: SYNC STEP gaps"),
             _u("SYNC_IGNORED", 6, 16, "", "SYNC received in realtime (the timer is the clock)"),
         ), "sequence and clock counters (wrap at 2^16)"),
+        # REJECTS and SEQUENCE are full (4 x 16 bits): the guards against a stranger's frames have their
+        # own message, sent with SEQUENCE (k % 100 == 50: STATUS, SEQUENCE, GUARDS, TORQUE at most).
+        Message("GUARDS", 0x125, "FIRMWARE", (
+            _u("FAR_STEP", 0, 16, "", f"rejected: a WHEELS or SYNC STEP more than {STAMP_WINDOW} ahead of or "
+               "behind the last accepted (a stranger's stamp); also in RX_REJECTED"),
+            _u("OWN_ID", 2, 16, "", "rejected: a frame with one of this firmware's transmit ids (another node "
+               "speaks as this one); also in RX_REJECTED"),
+            _u("RESYNCS", 4, 16, "", f"stamp sequences adopted after {STAMP_RESYNC} far stamps in a row that agree "
+               f"(each 1..{STAMP_WINDOW} ahead of the one before): the sender truly jumped"),
+        ), "guards against a stranger's frames (wrap at 2^16)"),
     ]
     ids = [m.serial_id for m in msgs]
     assert len(set(ids)) == len(ids), "serial ids must be unique"

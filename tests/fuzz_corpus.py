@@ -110,7 +110,19 @@ def app_seeds(m: Messages) -> dict[str, bytes]:
         + app_events(m, m.run(3, reset=True)),
         "link_timeout_and_counters": b"\x00" + app_events(m, m.run(4)) + b"\x06\x07\x0f\x03\x17"
         + wrong_len + app_events(m, m.step(9)),
+        "stranger_stamps_and_own_ids": b"\x00" + app_events(m, stranger_stamps(m)),
     }
+
+
+def stranger_stamps(m: Messages) -> list[tuple[str, bytes]]:
+    """A run with a stranger's SYNC and WHEELS far ahead (rejected: FAR_STEP), a frame with the firmware's own
+    TORQUE id (OWN_ID), then a real jump of the count (adopted after STAMP_RESYNC far stamps: RESYNCS)."""
+    msgs = m.run(3)
+    msgs += [("SYNC", m.encode("SYNC", STEP=1002)), ("WHEELS", m.encode("WHEELS", OMEGA1=-1.0, OMEGA2=0.5, OMEGA3=0.0, STEP=20003))]
+    msgs += m.step(3) + [("TORQUE", m.encode("TORQUE", TAU1=0.0, TAU2=0.0, TAU3=0.0, STEP=3))] + m.step(4)
+    for k in range(30000, 30004):
+        msgs += m.step(k)
+    return msgs
 
 
 def socketcand_seeds(m: Messages) -> dict[str, bytes]:

@@ -105,3 +105,24 @@ def test_ctrl_generic_builds_the_generic_step_into_folders_of_its_own(paper_desi
     assert bad.returncode != 0 and "CTRL=fast: leave it unset" in bad.stderr
     with pytest.raises(UserError, match="control step 'fast': choose one of design, generic"):
         build_firmware(paper_design.doc, tmp_path, "gcc", ctrl="fast")
+
+
+def test_a_folder_rendered_by_another_generator_is_rendered_again(tmp_path):
+    """After an upgrade the design hash is the same but the templates are not: the stale headers are replaced."""
+    from pipebot.designer import generator_stamp
+    from pipebot.designer.firmware_build import ensure_generated
+
+    doc = make_design(config.load(preset="paper")).doc
+    gen, regenerated = ensure_generated(doc, tmp_path)
+    assert regenerated and generator_stamp.current(gen)
+    fresh = (gen / "pb_messages.h").read_text()
+    assert ensure_generated(doc, tmp_path) == (gen, False)  # current: make's timestamps are kept
+    # what an older pipebot left: the same design hash, other headers, its own stamp (or none at all)
+    for old_stamp in ("0" * 64, None):
+        (gen / "pb_messages.h").write_text("/* rendered by an older pipebot */\n")
+        if old_stamp is None:
+            (gen / generator_stamp.STAMP).unlink()
+        else:
+            (gen / generator_stamp.STAMP).write_text(old_stamp)
+        assert ensure_generated(doc, tmp_path) == (gen, True)
+        assert (gen / "pb_messages.h").read_text() == fresh

@@ -23,7 +23,7 @@ def test_cantools_reads_each_messages_period_at_the_designs_rate(dbc_path):
     periods = {m.name: m.cycle_time for m in db.messages}
     # paper preset: 1 kHz, so one control period is 1 ms
     assert periods == {"IMU": 1, "WHEELS": 1, "SYNC": 1, "TORQUE": 1, "STATUS": 10, "COUNTERS": 100,
-                       "REJECTS": 100, "SEQUENCE": 100,
+                       "REJECTS": 100, "SEQUENCE": 100, "GUARDS": 100,
                        "SETPOINT": None}  # an event message: cantools reads GenMsgCycleTime 0 as None
     setpoint = db.get_message_by_name("SETPOINT")
     assert setpoint.dbc.attributes["GenMsgCycleTime"].value == 0  # written, not left to the default

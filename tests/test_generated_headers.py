@@ -17,6 +17,7 @@ import cantools
 import pytest
 
 import ctools
+from pipebot.designer import generator_stamp
 from pipebot.designer.codegen import OUTPUTS, generate
 
 TIMEOUT_S = 60.0
@@ -80,7 +81,8 @@ def alone(paper_design, tmp_path_factory) -> Path:
     generate(paper_design.doc, rendered)
     folder = tmp_path_factory.mktemp("user") / "generated"
     shutil.copytree(rendered, folder)
-    assert sorted(p.name for p in folder.iterdir()) == sorted(OUTPUTS)
+    # every generated source, and the stamp of the generator that rendered them (designer/generator_stamp.py)
+    assert sorted(p.name for p in folder.iterdir()) == sorted([*OUTPUTS, generator_stamp.STAMP])
     return folder
 
 

@@ -49,7 +49,7 @@ REPLY_TIMEOUT_S = 5.0
 EXIT_TIMEOUT_S = 5.0
 LINK_TIMEOUT_S = 1.0  # PB_LINK_TIMEOUT_MS of the paper preset (checked below)
 HEADER = ctools.REPO / "firmware" / "ports" / "posix" / "pb_link_socketcand.h"
-FIRMWARE_IDS = {"TORQUE", "STATUS", "COUNTERS", "REJECTS", "SEQUENCE"}
+FIRMWARE_IDS = {"TORQUE", "STATUS", "COUNTERS", "REJECTS", "SEQUENCE", "GUARDS"}
 SEND_RE = re.compile(r"< send ([0-9A-F]{3}) ([0-8])((?: [0-9A-F]{2})*) >")
 NO_SOCKETCAN_LINE = ("pipebot-fw: no SocketCAN in this kernel (socket(AF_CAN) failed: Address family not "
                      "supported); use --can-socketcand HOST:PORT with pipebot can-hub\n")
@@ -315,7 +315,7 @@ def test_malformed_text_from_another_client_on_the_channel_does_not_break_it(fw,
             (b"< send 155 2 01 02 >", 0x155),                     # unknown id
             (b"< send 110 7 1 2 3 4 5 6 7 >", 0x110),             # IMU one byte short
             (b"< send 00000110 8 1 2 3 4 5 6 7 8 >", 0x110),      # extended id: not the IMU
-            (b"< send 120 8 0 0 0 0 0 0 0 0 >", 0x120),           # the firmware's own TORQUE id
+            (b"< send 120 8 0 0 0 0 0 0 0 0 >", 0x120),           # the firmware's own TORQUE id: GUARDS.OWN_ID
             (b"< send 110 0 >", 0x110),                           # IMU without data
             (b"< send 7ff 0 >", 0x7FF),                           # lower case, unknown id
         ]
@@ -343,7 +343,7 @@ def test_malformed_text_from_another_client_on_the_channel_does_not_break_it(fw,
     seen = _by_name(answer)
     r, c = seen["REJECTS"], seen["COUNTERS"]
     assert (r["BAD_FRAME"], r["UNKNOWN_ID"], r["BAD_LENGTH"], r["OUT_OF_RANGE"]) == (0, 3, 2, 0), r
-    assert c["RX_REJECTED"] == 5 and c["RX_OK"] == 1 + 3 * 101 and c["SEQ_GAPS"] == 0, c
+    assert c["RX_REJECTED"] == 6 and c["RX_OK"] == 1 + 3 * 101 and c["SEQ_GAPS"] == 0, c  # 6: + the own TORQUE id
     assert seen["STATUS"]["STATE"] == 1
 
 
@@ -545,7 +545,7 @@ def test_against_a_hand_played_server_frames_split_anywhere_and_malformed_elemen
             (b"\xff\xfe\x80 ", 1, 0, 0),                                 # not ASCII, outside an element
             (b"< frame 110 1.0 < frame 155 1.000000 01 >", 1, 1, 0),     # broken, then an unknown id
             (b"< ok >< echo >", 0, 0, 0),                                # chatter: ignored
-            (b"< frame 120 1.000000 0000000000000000 >", 0, 0, 0),       # its own TORQUE id: ignored
+            (b"< frame 120 1.000000 0000000000000000 >", 0, 0, 0),       # its own TORQUE id: GUARDS.OWN_ID
             (b"< frame 00000110 1.000000 0102030405060708 >", 0, 1, 0),  # extended id: not the IMU
             (b"< frame 110 1.000000 0102 >", 0, 0, 1),                   # IMU, 2 bytes
             (b"< frame 112 1.000000  >", 0, 0, 1),                       # SETPOINT, no data
@@ -560,7 +560,7 @@ def test_against_a_hand_played_server_frames_split_anywhere_and_malformed_elemen
         seen = _by_name(answer)
         r, c = seen["REJECTS"], seen["COUNTERS"]
         assert (r["BAD_FRAME"], r["UNKNOWN_ID"], r["BAD_LENGTH"], r["OUT_OF_RANGE"]) == (bad, unknown, badlen, 0)
-        assert c["RX_REJECTED"] == bad + unknown + badlen and c["RX_OK"] == 1 + 3 * 101, c
+        assert c["RX_REJECTED"] == bad + unknown + badlen + 1 and c["RX_OK"] == 1 + 3 * 101, c  # + 1: own id
         assert prog.proc.poll() is None
 
         server.conn.close()  # the server goes away: exit 1, one line

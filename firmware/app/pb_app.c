@@ -24,8 +24,15 @@ _Static_assert(PB_MSG_IMU_PHI_RAW_MAX <= INT16_MAX && PB_MSG_IMU_PHIDOT_RAW_MAX 
                    && PB_MSG_WHEELS_OMEGA3_RAW_MIN >= INT16_MIN && PB_MSG_SETPOINT_V_REF_RAW_MIN >= INT16_MIN,
                "raw signals must be int16");
 
-/* A stamp d = (STEP - last) mod 2^16 at or above this is older than the last. */
-#define STAMP_HALF_WINDOW 0x8000u
+/* The stamps' window W and resynchronisation R ("Stamps" in pb_app.h): W below half the STEP circle,
+ * so "ahead" and "behind" never overlap; R at least 2, so one frame never moves the reference, and it
+ * fits pb_stamps_t.far_run. */
+_Static_assert(PB_STAMP_WINDOW >= 1u && PB_STAMP_WINDOW < 0x8000u, "PB_STAMP_WINDOW must be 1 .. 2^15 - 1");
+_Static_assert(PB_STAMP_RESYNC >= 2u && PB_STAMP_RESYNC <= 255u, "PB_STAMP_RESYNC must be 2 .. 255");
+/* d = (STEP - last) mod 2^16 at or above this is 1..W behind the last. */
+#define STAMP_BEHIND ((uint16_t)(0x10000u - PB_STAMP_WINDOW))
+/* The gap an adopted SYNC reports to the supervisor: unknown, so longer than any watchdog. */
+#define STAMP_GAP_UNKNOWN UINT16_MAX
 
 /* *v + by, saturating at UINT32_MAX: every counter of pb_app_counters_t (no wrap inside). */
 static void inc_sat(uint32_t *v, uint32_t by)
@@ -71,28 +78,78 @@ static void reject(pb_app_t *S, uint32_t *reason)
 }
 
 /*
- * A stamp against the last of its sequence (see "Stamps" in pb_app.h): true
- * when it is new; then *gap = the stamps skipped. A repeat or an older one
- * is counted and false. The first stamp (have == false) is new, no gap.
+ * A far stamp (see "Stamps" in pb_app.h): true when it is the PB_STAMP_RESYNC-th
+ * in a row that agrees with the far one before (1..W ahead of it; a repeat of
+ * it neither breaks nor extends the run), so the sequence is adopted (RESYNCS);
+ * else it is rejected (FAR_STEP, RX_REJECTED). STEP arithmetic is mod 2^16 on
+ * uint16_t; far_run stays below PB_STAMP_RESYNC (<= 255, uint8_t): no overflow.
  */
-static bool stamp_is_new(pb_app_t *S, bool have, uint16_t last, uint16_t now, uint16_t *gap)
+static bool far_stamp_adopted(pb_app_t *S, pb_stamps_t *q, uint16_t now)
 {
-    const uint16_t d = (uint16_t)(now - last);
-    *gap = 0u;
-    if (!have) {
-        return true;
+    const uint16_t e = (uint16_t)(now - q->far_last);
+    if (q->far_run == 0u || (e != 0u && e > PB_STAMP_WINDOW)) {
+        q->far_run = 1u; /* the first of a new run */
+    } else if (e != 0u) {
+        q->far_run = (uint8_t)(q->far_run + 1u);
     }
-    if (d == 0u) {
-        inc_sat(&S->count.duplicates, 1u);
+    q->far_last = now;
+    if (q->far_run < PB_STAMP_RESYNC) {
+        reject(S, &S->count.far_step);
         return false;
     }
-    if (d >= STAMP_HALF_WINDOW) {
-        inc_sat(&S->count.late, 1u);
-        return false;
-    }
-    *gap = (uint16_t)(d - 1u);
-    inc_sat(&S->count.seq_gaps, *gap);
+    inc_sat(&S->count.resyncs, 1u);
     return true;
+}
+
+/*
+ * A stamp against the last of its sequence q (see "Stamps" in pb_app.h): true
+ * when it is taken, and then q holds it; *gap = the stamps skipped (0 for the
+ * first of a sequence and for an adopted far one), *gap_unknown = it was
+ * adopted after far ones. A repeat, an older or a far one is counted and false.
+ * d is computed mod 2^16 on uint16_t; SEQ_GAPS saturates (inc_sat).
+ */
+static bool stamp_taken(pb_app_t *S, pb_stamps_t *q, uint16_t now, uint16_t *gap, bool *gap_unknown)
+{
+    const uint16_t d = (uint16_t)(now - q->last);
+    *gap = 0u;
+    *gap_unknown = false;
+    if (q->have) {
+        if (d == 0u) {
+            inc_sat(&S->count.duplicates, 1u);
+            return false;
+        }
+        if (d >= STAMP_BEHIND) {
+            inc_sat(&S->count.late, 1u);
+            return false;
+        }
+        if (d > PB_STAMP_WINDOW) {
+            if (!far_stamp_adopted(S, q, now)) {
+                return false;
+            }
+            *gap_unknown = true;
+        } else {
+            *gap = (uint16_t)(d - 1u);
+            inc_sat(&S->count.seq_gaps, *gap);
+        }
+    }
+    q->have = true;
+    q->last = now;
+    q->far_run = 0u;
+    return true;
+}
+
+/* A sequence starts again: its next stamp sets the reference (init, RESET, link timeout). */
+static void stamps_forget(pb_stamps_t *q)
+{
+    q->have = false;
+    q->far_run = 0u;
+}
+
+/* One of the ids this firmware sends (pb_messages.h; the FIRMWARE messages of the DBC). */
+static bool own_transmit_id(uint32_t can_id)
+{
+    return can_id == PB_MSG_TORQUE_ID || can_id == PB_MSG_STATUS_ID || can_id == PB_MSG_COUNTERS_ID
+           || can_id == PB_MSG_REJECTS_ID || can_id == PB_MSG_SEQUENCE_ID || can_id == PB_MSG_GUARDS_ID;
 }
 
 /* Count a codec error; true when the message was accepted. */
@@ -145,8 +202,9 @@ static void on_wheels(pb_app_t *S, const pb_msg_t *in)
 {
     pb_msg_wheels_t m;
     uint16_t gap;
+    bool gap_unknown;
     if (!decoded(S, pb_msg_wheels_unpack(&m, in->data, in->len))
-        || !stamp_is_new(S, S->have_wheels_step, S->wheels_step, (uint16_t)m.step, &gap)) {
+        || !stamp_taken(S, &S->wheels_steps, (uint16_t)m.step, &gap, &gap_unknown)) {
         return;
     }
     inc_sat(&S->count.rx_ok, 1u);
@@ -154,14 +212,13 @@ static void on_wheels(pb_app_t *S, const pb_msg_t *in)
     S->omega[1] = (int16_t)m.omega2;
     S->omega[2] = (int16_t)m.omega3;
     S->wheels_fresh = true;
-    S->wheels_step = (uint16_t)m.step;
-    S->have_wheels_step = true;
 }
 
 static void on_sync(pb_app_t *S, const pb_msg_t *in, pb_outbox_t *out)
 {
     pb_msg_sync_t m;
     uint16_t gap;
+    bool gap_unknown;
     if (!decoded(S, pb_msg_sync_unpack(&m, in->data, in->len))) {
         return;
     }
@@ -169,14 +226,12 @@ static void on_sync(pb_app_t *S, const pb_msg_t *in, pb_outbox_t *out)
         inc_sat(&S->count.sync_ignored, 1u); /* realtime: the timer is the clock */
         return;
     }
-    if (!stamp_is_new(S, S->have_sync_step, S->sync_step, (uint16_t)m.step, &gap)) {
+    if (!stamp_taken(S, &S->sync_steps, (uint16_t)m.step, &gap, &gap_unknown)) {
         return;
     }
     inc_sat(&S->count.rx_ok, 1u);
     inc_sat(&S->count.missed_periods, gap);
-    S->sync_step = (uint16_t)m.step;
-    S->have_sync_step = true;
-    pb_app_period(S, (uint16_t)m.step, gap, out);
+    pb_app_period(S, (uint16_t)m.step, gap_unknown ? STAMP_GAP_UNKNOWN : gap, out);
 }
 
 static void on_setpoint(pb_app_t *S, const pb_msg_t *in, pb_outbox_t *out)
@@ -192,8 +247,8 @@ static void on_setpoint(pb_app_t *S, const pb_msg_t *in, pb_outbox_t *out)
         S->imu_seen = false;
         S->imu_fresh = false;
         S->wheels_fresh = false;
-        S->have_wheels_step = false;
-        S->have_sync_step = false;
+        stamps_forget(&S->wheels_steps);
+        stamps_forget(&S->sync_steps);
     }
     pb_app_send_status(S, out);
 }
@@ -219,7 +274,11 @@ void pb_app_on_message(pb_app_t *S, const pb_msg_t *in, pb_outbox_t *out)
         on_setpoint(S, in, out);
         break;
     default:
-        (void)accepted(S, PB_MSG_ERR_UNKNOWN_ID);
+        if (own_transmit_id(in->can_id)) {
+            reject(S, &S->count.own_id); /* another node speaks as this one */
+        } else {
+            (void)accepted(S, PB_MSG_ERR_UNKNOWN_ID);
+        }
         break;
     }
 }
@@ -241,8 +300,8 @@ void pb_app_on_link_timeout(pb_app_t *S, pb_outbox_t *out)
         return;
     }
     S->link_lost = true;
-    S->have_wheels_step = false;
-    S->have_sync_step = false;
+    stamps_forget(&S->wheels_steps);
+    stamps_forget(&S->sync_steps);
     if (pb_sup_link_timeout(&S->sup)) {
         pb_app_state_changed(S);
         pb_app_send_status(S, out);

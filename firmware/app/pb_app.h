@@ -18,7 +18,7 @@
  *
  * Messages (pb_messages.h, the DBC's): the harness sends IMU, WHEELS,
  * SETPOINT and, in lockstep, SYNC; the firmware sends TORQUE, STATUS,
- * COUNTERS, REJECTS and SEQUENCE.
+ * COUNTERS, REJECTS, SEQUENCE and GUARDS.
  *
  * Control period. In lockstep (PX4 SITL style, with a clock message as
  * CANopen's SYNC) a valid SYNC for step k is the period: the supervisor runs
@@ -33,18 +33,43 @@
  *   STATUS              when k % 10 == 0 or the state changed since the
  *                       last STATUS,
  *   COUNTERS, REJECTS   when k % 100 == 0,
- *   SEQUENCE            when k % 100 == 50,
+ *   SEQUENCE, GUARDS    when k % 100 == 50,
  *   TORQUE (STEP = k)   always, and always last, so the harness knows the
  *                       step's answer is complete. Zero in every state but RUN.
  *
- * Stamps (STEP of WHEELS and of SYNC, each its own sequence, modulo 2^16):
- * let d = (STEP - last accepted STEP) mod 2^16. d == 0 is a repeat
- * (DUPLICATES), 2^15 <= d is older than the last (LATE): either is dropped,
- * its data not taken, no period run, nothing answered. 1 < d < 2^15 adds
- * d - 1 to SEQ_GAPS; for SYNC also to MISSED_PERIODS, and the supervisor
- * counts those d - 1 periods as periods without fresh data for both streams.
+ * Stamps (STEP of WHEELS and of SYNC, each its own sequence, modulo 2^16),
+ * with W = PB_STAMP_WINDOW (256) and R = PB_STAMP_RESYNC (3), pb_design.h:
+ * let d = (STEP - last accepted STEP) mod 2^16.
+ *   d == 0            a repeat (DUPLICATES): dropped;
+ *   2^16 - W <= d     1..W behind, older than the last (LATE): dropped;
+ *   1 <= d <= W       new: taken, and d - 1 is added to SEQ_GAPS; for SYNC
+ *                     also to MISSED_PERIODS, and the supervisor counts those
+ *                     d - 1 periods as periods without fresh data for both
+ *                     streams;
+ *   any other d       far (more than W ahead or behind): no lost-frames gap
+ *                     but a stranger's stamp (another harness, a stale or
+ *                     forged frame). Rejected: FAR_STEP and RX_REJECTED, the
+ *                     reference kept, so the next real stamp is taken as if
+ *                     the far one never came (a single stranger frame costs
+ *                     no period). Unless it is the R-th far stamp in a row
+ *                     of its sequence with each 1..W ahead of the far one
+ *                     before (no stamp taken in between): then the sender
+ *                     truly jumped (it restarted its count) and that stamp
+ *                     is adopted as a new reference (RESYNCS, no gap
+ *                     counted); an adopted SYNC runs its period as after an
+ *                     unknown gap (missed = UINT16_MAX: the supervisor's
+ *                     missed-period row, SAFE for one period, then RUN).
+ *                     So a real jump is answered again at its R-th stamp
+ *                     (R - 1 periods unanswered in lockstep).
+ * Dropped or rejected: the data not taken, no period run, nothing answered.
  * The first stamp after init, a RESET or a link timeout sets the reference
- * (a new run may start anywhere). So SEQ_GAPS never goes down.
+ * (a new run may start anywhere). So SEQ_GAPS never goes down. W is above
+ * the gaps of lost frames a run leaves (the longest cut a shipped fault
+ * scenario makes is 100 periods; a longer real gap costs R - 1 periods
+ * more, then goes on as above); a count restarted less than W behind the
+ * last is taken as late until it passes it (at most W periods). R >= 2
+ * means one frame never moves the reference. The state is four small
+ * fields per sequence (pb_stamps_t), the code two functions without a loop.
  *
  * SETPOINT is answered with STATUS (the harness reads the design hash
  * first). Nothing else is answered; a rejected message never is, so a
@@ -52,7 +77,7 @@
  * one counts the gap).
  *
  * Counters are uint32_t inside, saturating at UINT32_MAX; on the wire
- * (uint16 signals) they wrap: COUNTERS, REJECTS and SEQUENCE carry v mod
+ * (uint16 signals) they wrap: COUNTERS, REJECTS, SEQUENCE and GUARDS carry v mod
  * 2^16, as the DBC says, so a reader takes differences modulo 2^16.
  */
 #ifndef PB_APP_H
@@ -71,7 +96,7 @@ typedef struct {
     uint8_t data[8]; /**< data[0 .. min(len, 8) - 1] */
 } pb_msg_t;
 
-/** Most messages one call can send: STATUS, COUNTERS and REJECTS (or SEQUENCE), TORQUE. */
+/** Most messages one call can send: STATUS, COUNTERS and REJECTS (or SEQUENCE and GUARDS), TORQUE. */
 #define PB_APP_MAX_OUT 4
 
 /** What one call sends, in order: msg[0 .. n-1]. */
@@ -86,21 +111,32 @@ typedef enum {
     PB_RUN_REALTIME = 1  /**< pb_app_on_tick is one period */
 } pb_run_mode_t;
 
-/** Counters, uint32_t, saturating; sent mod 2^16 in COUNTERS, REJECTS and SEQUENCE. */
+/** Counters, uint32_t, saturating; sent mod 2^16 in COUNTERS, REJECTS, SEQUENCE and GUARDS. */
 typedef struct {
     uint32_t rx_ok;        /**< messages accepted */
     uint32_t rx_rejected;  /**< messages and frames rejected, every reason */
     uint32_t seq_gaps;     /**< serial sequence gaps (port) plus STEP gaps */
     uint32_t overruns;     /**< periods that missed their deadline (port) */
     uint32_t bad_frame;    /**< frames the link layer dropped */
-    uint32_t unknown_id;   /**< ids this firmware does not receive */
+    uint32_t unknown_id;   /**< ids no message of this firmware has */
+    uint32_t own_id;       /**< this firmware's own transmit ids: another node speaks as this one */
     uint32_t bad_length;   /**< length not the message's DLC */
     uint32_t out_of_range; /**< a signal outside its range */
     uint32_t duplicates;   /**< dropped repeats: serial sequence number (port), WHEELS or SYNC STEP */
-    uint32_t late;         /**< dropped: a WHEELS or SYNC STEP older than the last */
+    uint32_t late;         /**< dropped: a WHEELS or SYNC STEP 1..PB_STAMP_WINDOW behind the last */
     uint32_t missed_periods; /**< lockstep: periods never clocked (SYNC STEP gaps) */
     uint32_t sync_ignored; /**< realtime: SYNC received and ignored */
+    uint32_t far_step;     /**< rejected: a WHEELS or SYNC STEP more than PB_STAMP_WINDOW off ("Stamps") */
+    uint32_t resyncs;      /**< stamp sequences adopted after PB_STAMP_RESYNC far stamps in a row */
 } pb_app_counters_t;
+
+/** One stamp sequence (the STEP of WHEELS, or of SYNC): see "Stamps". */
+typedef struct {
+    bool have;         /**< last holds an accepted STEP */
+    uint16_t last;     /**< STEP of the last accepted message */
+    uint8_t far_run;   /**< far stamps in a row that agree (0 .. PB_STAMP_RESYNC - 1); 0 after a taken one */
+    uint16_t far_last; /**< STEP of the last far one (meaningful while far_run > 0) */
+} pb_stamps_t;
 
 /** Application instance (passed first as S); fields private to pb_app.c, pb_app_period.c (tests may read them). */
 typedef struct {
@@ -114,10 +150,8 @@ typedef struct {
     bool imu_fresh, wheels_fresh; /**< arrived since the last period */
     bool imu_seen, setpoint_seen; /**< arrived since init (IMU: since the last reset) */
     bool link_lost;               /**< a link timeout and no message since */
-    bool have_wheels_step;        /**< wheels_step holds a received STEP */
-    uint16_t wheels_step;         /**< STEP of the last accepted WHEELS */
-    bool have_sync_step;          /**< sync_step holds a received STEP (lockstep) */
-    uint16_t sync_step;           /**< STEP of the last SYNC that ran a period */
+    pb_stamps_t wheels_steps;     /**< STEPs of WHEELS */
+    pb_stamps_t sync_steps;       /**< STEPs of SYNC (lockstep): the last one ran a period */
     uint16_t tick;                /**< realtime: the next period's k */
     uint16_t last_step;           /**< k of the last period run */
     int16_t tau[PB_WHEELS];       /**< torques of the last period */
@@ -140,16 +174,19 @@ void pb_app_init(pb_app_t *S, pb_run_mode_t mode);
  * 0..PB_APP_MAX_OUT).
  *
  * Checks, in order, each rejection counted once under its reason and in
- * RX_REJECTED: an id this firmware does not receive (anything but IMU,
- * WHEELS, SETPOINT, SYNC, including the firmware's own ids) -> UNKNOWN_ID;
+ * RX_REJECTED: one of the firmware's own transmit ids (TORQUE, STATUS,
+ * COUNTERS, REJECTS, SEQUENCE, GUARDS: another node speaks as this one)
+ * -> OWN_ID; any other id this firmware does not receive (anything but IMU,
+ * WHEELS, SETPOINT, SYNC) -> UNKNOWN_ID;
  * a length other than the DLC (len may exceed 8; only data[0..7] is ever
  * read) -> BAD_LENGTH; a signal outside its range -> OUT_OF_RANGE. An IMU
  * whose |phi| or |psi| exceeds PB_ANGLE_RAW_LIMIT (the design range: the
  * linear design no longer holds; the wire carries the whole word, so such a
  * reading arrives) also puts the supervisor in FAULT; a rate beyond its
- * range is only rejected (the IMU watchdog covers a stream of them). A
- * repeated or older STEP (see "Stamps") is dropped under DUPLICATES or
- * LATE, neither accepted nor rejected. Accepted -> RX_OK, and:
+ * range is only rejected (the IMU watchdog covers a stream of them); a far
+ * STEP (see "Stamps") -> FAR_STEP. A repeated or older STEP is dropped
+ * under DUPLICATES or LATE, neither accepted nor rejected. Accepted ->
+ * RX_OK, and:
  *   IMU       the inputs are updated and marked fresh; nothing sent;
  *   WHEELS    the same, and a STEP gap is counted (see "Stamps");
  *   SYNC      lockstep: runs the period for k = STEP, after counting a gap

@@ -25,7 +25,7 @@ _Static_assert(PB_SUP_REASON_NONE == PB_STATUS_REASON_NONE
 
 #define STATUS_EVERY 10u
 #define COUNTERS_EVERY 100u
-#define SEQUENCE_AT (COUNTERS_EVERY / 2u) /* k % 100 == 50: never with COUNTERS, so 4 messages at most */
+#define SEQUENCE_AT (COUNTERS_EVERY / 2u) /* k % 100 == 50, SEQUENCE and GUARDS: never with COUNTERS, so 4 at most */
 
 /* A counter as its uint16 wire signal: wraps (v mod 2^16), as the DBC says. */
 static int32_t wire_u16(uint32_t v)
@@ -85,18 +85,26 @@ static void send_counters(const pb_app_t *S, pb_outbox_t *out)
     }
 }
 
+/* SEQUENCE, then GUARDS (REJECTS and SEQUENCE are full: the guards have a message of their own). */
 static void send_sequence(const pb_app_t *S, pb_outbox_t *out)
 {
     pb_msg_t *m = out_next(out, PB_MSG_SEQUENCE_ID, (uint8_t)PB_MSG_SEQUENCE_DLC);
-    pb_msg_sequence_t v;
-    if (m == NULL) {
-        return;
+    pb_msg_t *g = out_next(out, PB_MSG_GUARDS_ID, (uint8_t)PB_MSG_GUARDS_DLC);
+    if (m != NULL) {
+        pb_msg_sequence_t v;
+        v.duplicates = wire_u16(S->count.duplicates);
+        v.late = wire_u16(S->count.late);
+        v.missed_periods = wire_u16(S->count.missed_periods);
+        v.sync_ignored = wire_u16(S->count.sync_ignored);
+        (void)pb_msg_sequence_pack(m->data, &v);
     }
-    v.duplicates = wire_u16(S->count.duplicates);
-    v.late = wire_u16(S->count.late);
-    v.missed_periods = wire_u16(S->count.missed_periods);
-    v.sync_ignored = wire_u16(S->count.sync_ignored);
-    (void)pb_msg_sequence_pack(m->data, &v);
+    if (g != NULL) {
+        pb_msg_guards_t v;
+        v.far_step = wire_u16(S->count.far_step);
+        v.own_id = wire_u16(S->count.own_id);
+        v.resyncs = wire_u16(S->count.resyncs);
+        (void)pb_msg_guards_pack(g->data, &v);
+    }
 }
 
 static void send_torque(const pb_app_t *S, uint16_t k, pb_outbox_t *out)

@@ -6,7 +6,7 @@
  * tick in realtime (pb_app.c decides which, "Control period" in pb_app.h).
  * Here is what one period does once it is due: the supervisor, the control
  * step, and the answers in their order (STATUS, COUNTERS and REJECTS or
- * SEQUENCE, TORQUE last). No I/O, no clock, no heap, no globals.
+ * SEQUENCE and GUARDS, TORQUE last). No I/O, no clock, no heap, no globals.
  */
 #ifndef PB_APP_PERIOD_H
 #define PB_APP_PERIOD_H
@@ -17,14 +17,15 @@
 
 /**
  * One control period for step k, after `missed` periods never clocked
- * (0 in realtime and after an unbroken lockstep sequence): the supervisor
+ * (0 in realtime and after an unbroken lockstep sequence; UINT16_MAX after
+ * a resynchronised SYNC, whose gap is unknown): the supervisor
  * judges the period (pb_sup_period), then in RUN one PB_CTRL_STEP with the
  * latest inputs, else zero torque; then the answers, appended to out.
  *
  * Scaling and overflow: k is the period's STEP, taken mod 2^16 by the
  * caller (and sent as TORQUE.STEP); STATUS is due when k % 10 == 0 or the
- * state changed, COUNTERS and REJECTS when k % 100 == 0, SEQUENCE when
- * k % 100 == 50, so at most PB_APP_MAX_OUT messages. The torques are the
+ * state changed, COUNTERS and REJECTS when k % 100 == 0, SEQUENCE and
+ * GUARDS when k % 100 == 50, so at most PB_APP_MAX_OUT messages. The torques are the
  * step's raw int16 words (pb_control.h saturates them to +-tau_limit). The
  * counters are sent mod 2^16 (their uint16 signals wrap, as the DBC says).
  * out == NULL: the period runs and nothing is sent.

@@ -22,7 +22,10 @@
  *   - every message and every dropped frame is counted once: RX_OK +
  *     RX_REJECTED + DUPLICATES + LATE + SYNC_IGNORED = messages + bad
  *     frames + the port's duplicates (each lands in exactly one), and
- *     RX_REJECTED is the sum of its reasons;
+ *     RX_REJECTED is the sum of its reasons (REJECTS' four, GUARDS' OWN_ID
+ *     and FAR_STEP); a stamp sequence's far run stays below PB_STAMP_RESYNC
+ *     and each resync follows PB_STAMP_RESYNC - 1 far stamps (RESYNCS <=
+ *     FAR_STEP / (R - 1)); GUARDS comes right after SEQUENCE;
  *   - a second instance fed the same events sends the same bytes (no
  *     uninitialised state).
  * And each received message is given to every decoder of the harness's
@@ -73,6 +76,9 @@ static void check_decoders(const pb_msg_t *in)
 #ifdef PB_MSG_SEQUENCE_ID
     CHECK_DECODER(sequence, SEQUENCE, in->data, len);
 #endif
+#ifdef PB_MSG_GUARDS_ID
+    CHECK_DECODER(guards, GUARDS, in->data, len);
+#endif
 }
 
 static void check_outbox(const pb_app_t *S, const pb_outbox_t *out)
@@ -113,6 +119,14 @@ static void check_outbox(const pb_app_t *S, const pb_outbox_t *out)
         case PB_MSG_SEQUENCE_ID: {
             pb_msg_sequence_t q;
             PB_FUZZ_CHECK(pb_msg_sequence_unpack(&q, m->data, m->len) == PB_MSG_OK);
+            break;
+        }
+#endif
+#ifdef PB_MSG_GUARDS_ID
+        case PB_MSG_GUARDS_ID: {
+            pb_msg_guards_t g;
+            PB_FUZZ_CHECK(pb_msg_guards_unpack(&g, m->data, m->len) == PB_MSG_OK);
+            PB_FUZZ_CHECK(i > 0u && out->msg[i - 1u].can_id == PB_MSG_SEQUENCE_ID); /* sent with SEQUENCE */
             break;
         }
 #endif
@@ -199,7 +213,11 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         const pb_app_counters_t *c = &app.count;
         PB_FUZZ_CHECK((uint64_t)c->rx_ok + c->rx_rejected + c->duplicates + c->late + c->sync_ignored
                       == messages + bad_frames + port_duplicates);
-        PB_FUZZ_CHECK(c->rx_rejected == c->bad_frame + c->unknown_id + c->bad_length + c->out_of_range);
+        PB_FUZZ_CHECK(c->rx_rejected == c->bad_frame + c->unknown_id + c->bad_length + c->out_of_range
+                                            + c->own_id + c->far_step);
+        /* the stamp guards' bounds (pb_app.h "Stamps"): a far run never reaches R without adopting */
+        PB_FUZZ_CHECK(app.wheels_steps.far_run < PB_STAMP_RESYNC && app.sync_steps.far_run < PB_STAMP_RESYNC);
+        PB_FUZZ_CHECK(c->resyncs <= c->far_step / (PB_STAMP_RESYNC - 1u));
     }
     return 0;
 }

@@ -81,6 +81,11 @@ static void check_outbox(const pb_app_t *S, const pb_outbox_t *out)
             pb_msg_sequence_t q;
             PB_FUZZ_CHECK(pb_msg_sequence_unpack(&q, m->data, m->len) == PB_MSG_OK);
 #endif
+#ifdef PB_MSG_GUARDS_ID
+        } else if (m->can_id == PB_MSG_GUARDS_ID) {
+            pb_msg_guards_t g;
+            PB_FUZZ_CHECK(pb_msg_guards_unpack(&g, m->data, m->len) == PB_MSG_OK);
+#endif
         } else {
             PB_FUZZ_FAIL("the app sent a message that is not the firmware's");
         }

@@ -2,7 +2,7 @@
 
 Per control step the wire carries IMU, WHEELS (and SYNC in lockstep, where
 the wire has it) and TORQUE; STATUS every STATUS_EVERY steps and COUNTERS,
-REJECTS (and SEQUENCE, where the wire has it) every COUNTERS_EVERY steps
+REJECTS (and SEQUENCE and GUARDS, where the wire has them) every COUNTERS_EVERY steps
 (firmware/app/pb_app_period.c; tests/test_hil_run.py counts what the firmware
 really sends). SETPOINT is rare and not counted.
 
@@ -45,8 +45,9 @@ def per_step(wire: Wire, mode: str = "lockstep") -> dict[str, float]:
            "COUNTERS": 1.0 / COUNTERS_EVERY, "REJECTS": 1.0 / COUNTERS_EVERY}
     if mode == "lockstep" and "SYNC" in wire.by_name:
         out["SYNC"] = 1.0
-    if "SEQUENCE" in wire.by_name:
-        out["SEQUENCE"] = 1.0 / COUNTERS_EVERY
+    for name in ("SEQUENCE", "GUARDS"):
+        if name in wire.by_name:
+            out[name] = 1.0 / COUNTERS_EVERY
     return out
 
 

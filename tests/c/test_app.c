@@ -156,6 +156,18 @@ static pb_msg_sequence_t sequence_in(const pb_outbox_t *out)
     return q;
 }
 
+static pb_msg_guards_t guards_in(const pb_outbox_t *out)
+{
+    pb_msg_guards_t g;
+    const pb_msg_t *m = find(out, PB_MSG_GUARDS_ID);
+    memset(&g, 0xFF, sizeof g);
+    PB_CHECK(m != NULL);
+    if (m != NULL) {
+        PB_CHECK_EQ(pb_msg_guards_unpack(&g, m->data, m->len), PB_MSG_OK);
+    }
+    return g;
+}
+
 static void send(pb_app_t *S, pb_msg_t m, pb_outbox_t *out)
 {
     pb_app_on_message(S, &m, out);
@@ -554,23 +566,51 @@ static void unknown_id_is_rejected_and_counted(void)
     pb_app_t S;
     pb_outbox_t out;
     pb_msg_t m = imu(0, 0, 0, 0);
-    const uint32_t not_received[] = {0u, 0x7FFu, PB_MSG_IMU_ID + 0x100u, PB_MSG_TORQUE_ID,
-                                     PB_MSG_STATUS_ID, PB_MSG_COUNTERS_ID, PB_MSG_REJECTS_ID,
-                                     PB_MSG_SEQUENCE_ID};
+    const uint32_t not_received[] = {0u, 0x7FFu, PB_MSG_IMU_ID + 0x100u, PB_MSG_GUARDS_ID + 1u};
     pb_app_init(&S, PB_RUN_LOCKSTEP);
     for (unsigned i = 0u; i < sizeof not_received / sizeof not_received[0]; ++i) {
         m.can_id = not_received[i];
         send(&S, m, &out);
         PB_CHECK_EQ(out.n, 0u);
     }
-    PB_CHECK_EQ(S.count.unknown_id, 8u);
-    PB_CHECK_EQ(S.count.rx_rejected, 8u);
+    PB_CHECK_EQ(S.count.unknown_id, 4u);
+    PB_CHECK_EQ(S.count.own_id, 0u);
+    PB_CHECK_EQ(S.count.rx_rejected, 4u);
     PB_CHECK_EQ(S.count.rx_ok, 0u);
     PB_CHECK(!S.imu_seen);
     wheels_sync(&S, 0, 0, 0, 0u, &out);
-    PB_CHECK_EQ(rejects_in(&out).unknown_id, 8);
-    PB_CHECK_EQ(counters_in(&out).rx_rejected, 8);
+    PB_CHECK_EQ(rejects_in(&out).unknown_id, 4);
+    PB_CHECK_EQ(counters_in(&out).rx_rejected, 4);
     PB_CHECK_EQ(counters_in(&out).rx_ok, 2);
+}
+
+/* Another node sending with this firmware's own ids (a second firmware on the
+ * bus): OWN_ID, not UNKNOWN_ID, sent in GUARDS at k % 100 == 50. */
+static void own_id_is_rejected_and_counted_apart(void)
+{
+    pb_app_t S;
+    pb_outbox_t out;
+    pb_msg_t m = imu(0, 0, 0, 0);
+    const uint32_t own[] = {PB_MSG_TORQUE_ID, PB_MSG_STATUS_ID, PB_MSG_COUNTERS_ID, PB_MSG_REJECTS_ID,
+                            PB_MSG_SEQUENCE_ID, PB_MSG_GUARDS_ID};
+    start_running(&S, &out);
+    for (unsigned i = 0u; i < sizeof own / sizeof own[0]; ++i) {
+        m.can_id = own[i];
+        m.len = (uint8_t)pb_msg_dlc(own[i]); /* a well-formed frame of that message */
+        send(&S, m, &out);
+        PB_CHECK_EQ(out.n, 0u);
+    }
+    PB_CHECK_EQ(S.count.own_id, 6u);
+    PB_CHECK_EQ(S.count.unknown_id, 0u);
+    PB_CHECK_EQ(S.count.rx_rejected, 6u);
+    for (uint16_t k = 1u; k <= 50u; ++k) {
+        step(&S, true, k, &out);
+    }
+    PB_CHECK_EQ(guards_in(&out).own_id, 6);
+    PB_CHECK_EQ(guards_in(&out).far_step, 0);
+    PB_CHECK_EQ(sequence_in(&out).late, 0);
+    PB_CHECK_EQ(out.msg[out.n - 1u].can_id, PB_MSG_TORQUE_ID);
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_RUN);
 }
 
 static void bad_length_is_rejected_and_counted(void)
@@ -617,24 +657,45 @@ static void step_gap_counts_seq_gaps(void)
     PB_CHECK_EQ(S.count.seq_gaps, 0u);
     send(&S, wheels(0, 0, 0, 504u), &out); /* 502, 503 missing */
     PB_CHECK_EQ(S.count.seq_gaps, 2u);
-    send(&S, wheels(0, 0, 0, 30000u), &out); /* a gap just under half the window */
-    send(&S, wheels(0, 0, 0, 60000u), &out);
-    send(&S, wheels(0, 0, 0, 65535u), &out);
-    send(&S, wheels(0, 0, 0, 0u), &out); /* wraps: consecutive */
-    PB_CHECK_EQ(S.count.seq_gaps, 2u + (65535u - 504u - 3u));
-    /* a repeat and an older STEP are dropped: counted apart, SEQ_GAPS unchanged */
-    send(&S, wheels(0, 0, 0, 0u), &out);
-    send(&S, wheels(0, 0, 0, 65000u), &out);
-    PB_CHECK_EQ(S.count.seq_gaps, 2u + (65535u - 504u - 3u));
-    PB_CHECK_EQ(S.count.duplicates, 1u);
-    PB_CHECK_EQ(S.count.late, 1u);
-    PB_CHECK_EQ(S.count.rx_ok, 7u); /* the repeat and the older one are not */
-    /* the port's serial gaps add to the same counter, sent mod 2^16 */
-    pb_app_count_seq_gap(&S, 3u);
-    PB_CHECK_EQ(S.count.seq_gaps, 2u + (65535u - 504u - 3u) + 3u);
-    send(&S, wheels(0, 0, 0, 100u), &out); /* 99 more */
-    send(&S, sync_msg(100u), &out);        /* the first SYNC: no gap */
-    PB_CHECK_EQ(counters_in(&out).seq_gaps, (2u + (65535u - 504u - 3u) + 3u + 99u) % 65536u);
+    /* gaps up to the window, W - 1 stamps skipped each, up to the wrap */
+    {
+        uint32_t k = 504u;
+        uint32_t want = 2u;
+        while (65535u - k >= PB_STAMP_WINDOW) {
+            k += PB_STAMP_WINDOW;
+            want += PB_STAMP_WINDOW - 1u;
+            send(&S, wheels(0, 0, 0, (uint16_t)k), &out);
+        }
+        send(&S, wheels(0, 0, 0, 65535u), &out);
+        want += 65535u - k - 1u;
+        send(&S, wheels(0, 0, 0, 0u), &out); /* wraps: consecutive */
+        PB_CHECK_EQ(S.count.seq_gaps, want);
+    }
+    {
+        const uint32_t gaps = S.count.seq_gaps;
+        const uint32_t ok = S.count.rx_ok;
+        /* a repeat and an older STEP are dropped: counted apart, SEQ_GAPS unchanged */
+        send(&S, wheels(0, 0, 0, 0u), &out);
+        send(&S, wheels(0, 0, 0, (uint16_t)(0u - PB_STAMP_WINDOW)), &out); /* W behind: late */
+        /* one further ahead or behind is a stranger's: rejected, the reference kept */
+        send(&S, wheels(0, 0, 0, (uint16_t)(PB_STAMP_WINDOW + 1u)), &out);
+        send(&S, wheels(0, 0, 0, (uint16_t)(0u - PB_STAMP_WINDOW - 1u)), &out);
+        send(&S, wheels(0, 0, 0, 0x8000u), &out);
+        PB_CHECK_EQ(S.count.seq_gaps, gaps);
+        PB_CHECK_EQ(S.count.duplicates, 1u);
+        PB_CHECK_EQ(S.count.late, 1u);
+        PB_CHECK_EQ(S.count.far_step, 3u);
+        PB_CHECK_EQ(S.count.rx_rejected, 3u);
+        PB_CHECK_EQ(S.count.rx_ok, ok); /* none of them is */
+        send(&S, wheels(0, 0, 0, 1u), &out); /* the next real one: no gap */
+        PB_CHECK_EQ(S.count.seq_gaps, gaps);
+        /* the port's serial gaps add to the same counter, sent mod 2^16 */
+        pb_app_count_seq_gap(&S, 3u);
+        PB_CHECK_EQ(S.count.seq_gaps, gaps + 3u);
+        send(&S, wheels(0, 0, 0, 100u), &out); /* 98 more */
+        send(&S, sync_msg(100u), &out);        /* the first SYNC: no gap */
+        PB_CHECK_EQ(counters_in(&out).seq_gaps, (gaps + 3u + 98u) % 65536u);
+    }
     /* after a link timeout or a reset a new run may start anywhere */
     {
         const uint32_t before = S.count.seq_gaps;
@@ -705,20 +766,78 @@ static void repeated_or_older_sync_runs_no_period(void)
         PB_CHECK_EQ(out.n, 0u);
         send(&S, sync_msg((uint16_t)(k - 1u)), &out); /* older */
         PB_CHECK_EQ(out.n, 0u);
-        send(&S, sync_msg((uint16_t)(k + 0x8000u)), &out); /* 2^15 ahead is older: half the window */
+        send(&S, sync_msg((uint16_t)(k + 0x8000u)), &out); /* half the circle away: far */
         PB_CHECK_EQ(out.n, 0u);
     }
     step(&S, true, 20u, &out);
     step(&ref, true, 20u, &out_ref);
     PB_CHECK_EQ((uint32_t)torque_in(&out).tau2, (uint32_t)torque_in(&out_ref).tau2); /* no extra period ran */
     PB_CHECK_EQ(S.count.duplicates, 19u);
-    PB_CHECK_EQ(S.count.late, 2u * 19u);
+    PB_CHECK_EQ(S.count.late, 19u);
+    PB_CHECK_EQ(S.count.far_step, 19u);
     PB_CHECK_EQ(S.count.seq_gaps, 0u);
     PB_CHECK_EQ(S.count.missed_periods, 0u);
-    /* 2^15 - 1 ahead is new: a gap of 2^15 - 2 periods */
-    send(&S, sync_msg((uint16_t)(20u + 0x7FFFu)), &out);
-    PB_CHECK_EQ(torque_in(&out).step, 20 + 0x7FFF);
-    PB_CHECK_EQ(S.count.missed_periods, 0x7FFEu);
+    /* W ahead is new: a gap of W - 1 periods */
+    send(&S, sync_msg((uint16_t)(20u + PB_STAMP_WINDOW)), &out);
+    PB_CHECK_EQ(torque_in(&out).step, (int32_t)(20u + PB_STAMP_WINDOW));
+    PB_CHECK_EQ(S.count.missed_periods, PB_STAMP_WINDOW - 1u);
+}
+
+/* A stranger's SYNC or WHEELS far ahead costs no period; a sender that truly
+ * jumped is followed at its PB_STAMP_RESYNC-th stamp (docs: pb_app.h Stamps). */
+static void far_stamp_is_rejected_and_a_real_jump_adopted(void)
+{
+    pb_app_t S, ref;
+    pb_outbox_t out, out_ref;
+    const uint16_t far[] = {1000u, 20000u, 0x7FFFu, 0x8000u, (uint16_t)(0u - PB_STAMP_WINDOW - 2u)};
+    start_running(&S, &out);
+    start_running(&ref, &out_ref);
+    for (uint16_t k = 1u; k < 40u; ++k) {
+        const uint16_t j = far[k % (sizeof far / sizeof far[0])];
+        if (k % 2u == 0u) {
+            send(&S, sync_msg((uint16_t)(k - 1u + j)), &out); /* after step k - 1's answer */
+        } else {
+            send(&S, wheels(-W, W, -W, (uint16_t)(k + j)), &out); /* before step k's */
+        }
+        PB_CHECK_EQ(out.n, 0u);
+        step(&S, true, k, &out);
+        step(&ref, true, k, &out_ref);
+        PB_CHECK_EQ(torque_in(&out).step, (int32_t)k); /* the very next real step is answered */
+        PB_CHECK_EQ((uint32_t)torque_in(&out).tau1, (uint32_t)torque_in(&out_ref).tau1);
+        PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_RUN);
+    }
+    PB_CHECK_EQ(S.count.far_step, 39u);
+    PB_CHECK_EQ(S.count.rx_rejected, 39u);
+    PB_CHECK_EQ(S.count.resyncs, 0u);
+    PB_CHECK_EQ(S.count.late + S.count.missed_periods + S.count.seq_gaps, 0u);
+    /* stranger frames that agree with each other but come between real ones never take over */
+    for (uint16_t k = 40u; k < 50u; ++k) {
+        send(&S, sync_msg((uint16_t)(k + 5000u)), &out);
+        step(&S, true, k, &out);
+        PB_CHECK_EQ(torque_in(&out).step, (int32_t)k);
+    }
+    PB_CHECK_EQ(S.count.resyncs, 0u);
+    step(&S, true, 50u, &out);
+    PB_CHECK_EQ(guards_in(&out).far_step, 49);
+    /* the harness jumps (its count starts again elsewhere): R - 1 steps unanswered, the R-th answered
+     * (SAFE: an unknown gap is a missed-period row), then RUN */
+    for (uint16_t j = 0u; j < PB_STAMP_RESYNC; ++j) {
+        step(&S, true, (uint16_t)(30000u + j), &out);
+        if (j + 1u < PB_STAMP_RESYNC) {
+            PB_CHECK_EQ(out.n, 0u);
+        } else {
+            PB_CHECK_EQ(torque_in(&out).step, (int32_t)(30000u + j));
+            PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_SAFE);
+            PB_CHECK(torque_is_zero(&(pb_msg_torque_t){torque_in(&out).tau1, torque_in(&out).tau2,
+                                                       torque_in(&out).tau3, 0}));
+        }
+    }
+    PB_CHECK_EQ(S.count.resyncs, 2u); /* WHEELS and SYNC */
+    PB_CHECK_EQ(S.count.far_step, 49u + 2u * (PB_STAMP_RESYNC - 1u));
+    PB_CHECK_EQ(S.count.missed_periods, 0u); /* the gap is unknown: not counted */
+    step(&S, true, (uint16_t)(30000u + PB_STAMP_RESYNC), &out);
+    PB_CHECK_EQ(pb_sup_state(&S.sup), PB_SUP_RUN);
+    PB_CHECK_EQ(torque_in(&out).step, (int32_t)(30000u + PB_STAMP_RESYNC));
 }
 
 static void missed_syncs_count_as_periods_without_data(void)
@@ -787,9 +906,13 @@ static void torque_is_last_in_the_outbox(void)
     PB_CHECK_EQ(out.msg[3].can_id, PB_MSG_TORQUE_ID);
     for (uint16_t k = 1u; k <= 200u; ++k) {
         const unsigned expected = 1u + ((k % 10u == 0u) ? 1u : 0u) + ((k % 100u == 0u) ? 2u : 0u)
-                                  + ((k % 100u == 50u) ? 1u : 0u);
+                                  + ((k % 100u == 50u) ? 2u : 0u); /* SEQUENCE, GUARDS */
         step(&S, true, k, &out);
         PB_CHECK_EQ(out.n, expected);
+        if (k % 100u == 50u) {
+            PB_CHECK_EQ(out.msg[1].can_id, PB_MSG_SEQUENCE_ID);
+            PB_CHECK_EQ(out.msg[2].can_id, PB_MSG_GUARDS_ID);
+        }
         PB_CHECK(out.n >= 1u && out.msg[out.n - 1u].can_id == PB_MSG_TORQUE_ID);
         PB_CHECK_EQ(torque_in(&out).step, k);
         for (unsigned i = 0u; i < out.n; ++i) {
@@ -963,6 +1086,8 @@ int main(void)
     PB_RUN(imu_layout_is_the_one_the_fault_check_reads);
     PB_RUN(out_of_range_rate_is_rejected_without_fault);
     PB_RUN(unknown_id_is_rejected_and_counted);
+    PB_RUN(own_id_is_rejected_and_counted_apart);
+    PB_RUN(far_stamp_is_rejected_and_a_real_jump_adopted);
     PB_RUN(bad_length_is_rejected_and_counted);
     PB_RUN(step_gap_counts_seq_gaps);
     PB_RUN(duplicated_wheels_is_dropped_and_counted);

@@ -38,12 +38,6 @@
 
 #define SEND_WAITS 4
 
-static bool own_id(canid_t id)
-{
-    return id == PB_MSG_TORQUE_ID || id == PB_MSG_STATUS_ID || id == PB_MSG_COUNTERS_ID ||
-           id == PB_MSG_REJECTS_ID;
-}
-
 static int socketcan_recv(pb_link_t *L, pb_link_rx_t *rx)
 {
     const pb_socketcan_t *S = (const pb_socketcan_t *)L->ctx;
@@ -62,9 +56,6 @@ static int socketcan_recv(pb_link_t *L, pb_link_rx_t *rx)
     if ((size_t)n != sizeof f || f.can_dlc > 8u || (f.can_id & (CAN_RTR_FLAG | CAN_ERR_FLAG)) != 0u) {
         rx->bad_frames = 1u;
         return 1;
-    }
-    if ((f.can_id & CAN_EFF_FLAG) == 0u && own_id(f.can_id & CAN_SFF_MASK)) {
-        return 1; /* what this firmware sends: not for us */
     }
     rx->got_msg = true;
     rx->msg.can_id = ((f.can_id & CAN_EFF_FLAG) != 0u) ? 0u : (uint32_t)(f.can_id & CAN_SFF_MASK);

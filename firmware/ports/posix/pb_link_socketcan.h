@@ -11,10 +11,10 @@
  * Receive: one struct can_frame per read. A standard data frame becomes a
  * pb_msg_t with its id; an extended one can_id 0 (no message of this
  * firmware: counted as UNKNOWN_ID). Frames with the ids this firmware sends
- * itself (TORQUE, STATUS, COUNTERS, REJECTS: another node, or a loopback)
- * are ignored, not counted, as in the socketcand link. The filtering is done
- * here, not with CAN_RAW_FILTER, so that every other id reaches the
- * application and is counted there the same way on every link. A remote
+ * itself (TORQUE, STATUS, ...: another node speaking as this one) reach the
+ * application too, which counts them as GUARDS.OWN_ID, as on every link. No
+ * CAN_RAW_FILTER, so that every id reaches the application and is counted
+ * there the same way on every link. A remote
  * (RTR) frame, an error frame, a read of the wrong size or a DLC above 8 is
  * reported as a bad frame. Own frames are not received (CAN_RAW_RECV_OWN_MSGS
  * stays off, the kernel's default).

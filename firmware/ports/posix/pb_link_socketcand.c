@@ -85,12 +85,6 @@ int pb_socketcand_take(pb_socketcand_t *S)
     return (int)n;
 }
 
-static bool own_id(uint32_t id)
-{
-    return id == PB_MSG_TORQUE_ID || id == PB_MSG_STATUS_ID || id == PB_MSG_COUNTERS_ID ||
-           id == PB_MSG_REJECTS_ID;
-}
-
 /* A complete element from the server in rawmode. */
 static void handle_element(pb_socketcand_t *S, pb_link_rx_t *rx)
 {
@@ -101,8 +95,8 @@ static void handle_element(pb_socketcand_t *S, pb_link_rx_t *rx)
         S->rx.bad_pending++;
         return;
     }
-    if (kind == PB_SOCKETCAND_CHATTER || (!f.extended && own_id(f.id))) {
-        return; /* protocol chatter, or what this firmware sends (another node, or an echo): not for us */
+    if (kind == PB_SOCKETCAND_CHATTER) {
+        return; /* protocol chatter */
     }
     rx->got_msg = true;
     rx->msg.can_id = f.extended ? 0u : f.id; /* no message of this firmware has an extended id */

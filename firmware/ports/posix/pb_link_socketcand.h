@@ -25,7 +25,9 @@
  * (pb_socketcand_element) with a standard id becomes a pb_msg_t with that
  * id; an extended id becomes can_id 0 (no message of this firmware: counted
  * as UNKNOWN_ID). Frames with the ids this firmware sends itself (TORQUE,
- * STATUS, COUNTERS, REJECTS) are ignored, not counted. `< ok >`, `< echo >`
+ * STATUS, ...: another node speaking as this one; the hub and socketcand
+ * echo nothing) reach the application, which counts them as GUARDS.OWN_ID.
+ * `< ok >`, `< echo >`
  * and `< hi >` are ignored. Everything else the scanner or the parser drops
  * (see pb_socketcand_proto.h) is reported as one bad frame each.
  *

@@ -64,7 +64,7 @@ static void book(pb_batch_robot_t *R, uint32_t k, const pb_msg_t *m)
             ++R->res.n_seen; /* past PB_BATCH_MAX_SEEN it stops at MAX + 1: "cut" */
         }
     }
-    /* COUNTERS, REJECTS, SEQUENCE: the capture has them */
+    /* COUNTERS, REJECTS, SEQUENCE, GUARDS: the capture has them */
 }
 
 static void deliver(pb_batch_t *B, pb_batch_robot_t *R, uint32_t i, uint32_t k, const pb_msg_t *in)

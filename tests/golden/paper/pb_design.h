@@ -72,6 +72,8 @@ extern "C" {
 #define PB_WATCHDOG_PERIODS          1u /* SAFE, zero torque, when a watched stream (IMU, WHEELS) brings nothing fresh for more than watchdog_periods = 1 control period (1 ms): the period 2 after its last message answers zero torque with the stream as REASON */
 #define PB_LINK_TIMEOUT_MS           1000u /* host port: wall-clock silence -> SAFE */
 #define PB_ANGLE_RAW_LIMIT           (26214) /* |phi|, |psi| <= 0.8 rad, the design range (at most the word's top - 1: a saturated reading is beyond it); |raw| > limit -> FAULT OUT_OF_RANGE */
+#define PB_STAMP_WINDOW              256u /* a STEP more than this many periods from the last accepted is rejected (GUARDS.FAR_STEP): pb_app.h, Stamps */
+#define PB_STAMP_RESYNC              3u /* so many far STEPs in a row, each 1..PB_STAMP_WINDOW ahead of the one before, are adopted (GUARDS.RESYNCS) */
 
 /** Initializer for pb_ctrl_coeffs_q_t: pb_ctrl_init_q(&S, &(pb_ctrl_coeffs_q_t)PB_CTRL_COEFFS_INIT). */
 #define PB_CTRL_COEFFS_INIT { \

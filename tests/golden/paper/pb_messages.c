@@ -355,6 +355,37 @@ int pb_msg_sequence_unpack(pb_msg_sequence_t *m, const uint8_t *src, size_t len)
     return PB_MSG_OK;
 }
 
+unsigned pb_msg_guards_pack(uint8_t dst[PB_MSG_GUARDS_DLC], const pb_msg_guards_t *m)
+{
+    unsigned n = 0u;
+    put_u16(&dst[0], (uint32_t)sat_i32(m->far_step, PB_MSG_GUARDS_FAR_STEP_RAW_MIN, PB_MSG_GUARDS_FAR_STEP_RAW_MAX, &n));
+    put_u16(&dst[2], (uint32_t)sat_i32(m->own_id, PB_MSG_GUARDS_OWN_ID_RAW_MIN, PB_MSG_GUARDS_OWN_ID_RAW_MAX, &n));
+    put_u16(&dst[4], (uint32_t)sat_i32(m->resyncs, PB_MSG_GUARDS_RESYNCS_RAW_MIN, PB_MSG_GUARDS_RESYNCS_RAW_MAX, &n));
+    return n;
+}
+
+int pb_msg_guards_unpack(pb_msg_guards_t *m, const uint8_t *src, size_t len)
+{
+    pb_msg_guards_t v;
+    if (len != PB_MSG_GUARDS_DLC) {
+        return PB_MSG_ERR_LENGTH;
+    }
+    v.far_step = (int32_t)get_u16(&src[0]);
+    if (v.far_step < PB_MSG_GUARDS_FAR_STEP_RAW_MIN || v.far_step > PB_MSG_GUARDS_FAR_STEP_RAW_MAX) {
+        return PB_MSG_ERR_RANGE;
+    }
+    v.own_id = (int32_t)get_u16(&src[2]);
+    if (v.own_id < PB_MSG_GUARDS_OWN_ID_RAW_MIN || v.own_id > PB_MSG_GUARDS_OWN_ID_RAW_MAX) {
+        return PB_MSG_ERR_RANGE;
+    }
+    v.resyncs = (int32_t)get_u16(&src[4]);
+    if (v.resyncs < PB_MSG_GUARDS_RESYNCS_RAW_MIN || v.resyncs > PB_MSG_GUARDS_RESYNCS_RAW_MAX) {
+        return PB_MSG_ERR_RANGE;
+    }
+    *m = v;
+    return PB_MSG_OK;
+}
+
 int pb_msg_dlc(uint32_t can_id)
 {
     switch (can_id) {
@@ -376,6 +407,8 @@ int pb_msg_dlc(uint32_t can_id)
         return (int)PB_MSG_REJECTS_DLC;
     case PB_MSG_SEQUENCE_ID:
         return (int)PB_MSG_SEQUENCE_DLC;
+    case PB_MSG_GUARDS_ID:
+        return (int)PB_MSG_GUARDS_DLC;
     default:
         return -1;
     }
@@ -402,6 +435,8 @@ uint32_t pb_msg_can_id_of_serial(uint8_t serial_id)
         return PB_MSG_REJECTS_ID;
     case PB_MSG_SEQUENCE_SERIAL_ID:
         return PB_MSG_SEQUENCE_ID;
+    case PB_MSG_GUARDS_SERIAL_ID:
+        return PB_MSG_GUARDS_ID;
     default:
         return 0u;
     }

@@ -68,7 +68,7 @@ typedef struct {
     int32_t omega1; /* wheel 1 speed from its encoder (Fig. 3); Q6.9 */
     int32_t omega2; /* wheel 2 speed from its encoder (Fig. 3); Q6.9 */
     int32_t omega3; /* wheel 3 speed from its encoder (Fig. 3); Q6.9 */
-    int32_t step; /* this stream's sequence stamp: the step k sampled, modulo 2^16; a gap is counted in SEQ_GAPS, a repeat or an older stamp is dropped */
+    int32_t step; /* this stream's sequence stamp: the step k sampled, modulo 2^16; 1..256 ahead of the last is new (a gap is counted in SEQ_GAPS), a repeat or 1..256 behind is dropped; any other is rejected (GUARDS.FAR_STEP) unless 3 in a row agree with each other (then adopted: GUARDS.RESYNCS) */
 } pb_msg_wheels_t;
 
 unsigned pb_msg_wheels_pack(uint8_t dst[PB_MSG_WHEELS_DLC], const pb_msg_wheels_t *m);
@@ -101,7 +101,7 @@ int pb_msg_setpoint_unpack(pb_msg_setpoint_t *m, const uint8_t *src, size_t len)
 #define PB_MSG_SYNC_STEP_RAW_MAX (65535) /* 65535 (count), scale 1 */
 
 typedef struct {
-    int32_t step; /* run the control period of step k = STEP, modulo 2^16 (simulated time k*T_s); a gap of m counts m periods without data, a repeat or an older STEP runs none */
+    int32_t step; /* run the control period of step k = STEP, modulo 2^16 (simulated time k*T_s); a gap of m < 256 counts m periods without data, a repeat or an older STEP runs none; a STEP more than 256 off runs none (GUARDS.FAR_STEP) unless 3 in a row agree (then adopted after a SAFE period: GUARDS.RESYNCS) */
 } pb_msg_sync_t;
 
 unsigned pb_msg_sync_pack(uint8_t dst[PB_MSG_SYNC_DLC], const pb_msg_sync_t *m);
@@ -161,7 +161,7 @@ typedef struct {
     int32_t reason; /* why the supervisor is in this state */
     int32_t flags; /* bit 0: a torque saturated; bit 1: an integrator clamped */
     int32_t heartbeat; /* increments with every STATUS */
-    uint32_t design_hash; /* first 32 bits of the design hash the firmware was built from */
+    uint32_t design_hash; /* first 32 bits of the design hash the firmware was built from; hex: the first 8 hex digits of the design hash, e.g. 5e954fdb (a decimal reader shows 1586843611: print it as %08x) */
 } pb_msg_status_t;
 
 unsigned pb_msg_status_pack(uint8_t dst[PB_MSG_STATUS_DLC], const pb_msg_status_t *m);
@@ -205,7 +205,7 @@ int pb_msg_counters_unpack(pb_msg_counters_t *m, const uint8_t *src, size_t len)
 
 typedef struct {
     int32_t bad_frame; /* serial frames dropped: COBS, CRC, size */
-    int32_t unknown_id; /* messages with an id not in this database */
+    int32_t unknown_id; /* messages with an id not in this database (the firmware's own ids count in GUARDS.OWN_ID) */
     int32_t bad_length; /* messages whose length is not the DLC */
     int32_t out_of_range; /* messages with a signal outside its [min|max] */
 } pb_msg_rejects_t;
@@ -228,13 +228,33 @@ int pb_msg_rejects_unpack(pb_msg_rejects_t *m, const uint8_t *src, size_t len);
 
 typedef struct {
     int32_t duplicates; /* dropped as repeats: a serial sequence number, a WHEELS or SYNC STEP */
-    int32_t late; /* dropped as older than the last: a WHEELS or SYNC STEP (within 2^15) */
+    int32_t late; /* dropped as older than the last: a WHEELS or SYNC STEP 1..256 behind */
     int32_t missed_periods; /* lockstep periods never clocked: SYNC STEP gaps */
     int32_t sync_ignored; /* SYNC received in realtime (the timer is the clock) */
 } pb_msg_sequence_t;
 
 unsigned pb_msg_sequence_pack(uint8_t dst[PB_MSG_SEQUENCE_DLC], const pb_msg_sequence_t *m);
 int pb_msg_sequence_unpack(pb_msg_sequence_t *m, const uint8_t *src, size_t len);
+
+/* GUARDS: guards against a stranger's frames (wrap at 2^16) (sent by FIRMWARE) */
+#define PB_MSG_GUARDS_ID 0x125u
+#define PB_MSG_GUARDS_SERIAL_ID 0x25u
+#define PB_MSG_GUARDS_DLC 6u
+#define PB_MSG_GUARDS_FAR_STEP_RAW_MIN (0)
+#define PB_MSG_GUARDS_FAR_STEP_RAW_MAX (65535) /* 65535 (count), scale 1 */
+#define PB_MSG_GUARDS_OWN_ID_RAW_MIN (0)
+#define PB_MSG_GUARDS_OWN_ID_RAW_MAX (65535) /* 65535 (count), scale 1 */
+#define PB_MSG_GUARDS_RESYNCS_RAW_MIN (0)
+#define PB_MSG_GUARDS_RESYNCS_RAW_MAX (65535) /* 65535 (count), scale 1 */
+
+typedef struct {
+    int32_t far_step; /* rejected: a WHEELS or SYNC STEP more than 256 ahead of or behind the last accepted (a stranger's stamp); also in RX_REJECTED */
+    int32_t own_id; /* rejected: a frame with one of this firmware's transmit ids (another node speaks as this one); also in RX_REJECTED */
+    int32_t resyncs; /* stamp sequences adopted after 3 far stamps in a row that agree (each 1..256 ahead of the one before): the sender truly jumped */
+} pb_msg_guards_t;
+
+unsigned pb_msg_guards_pack(uint8_t dst[PB_MSG_GUARDS_DLC], const pb_msg_guards_t *m);
+int pb_msg_guards_unpack(pb_msg_guards_t *m, const uint8_t *src, size_t len);
 
 /** DLC of a known CAN id, or -1. */
 int pb_msg_dlc(uint32_t can_id);
