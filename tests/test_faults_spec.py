@@ -29,7 +29,8 @@ def test_every_kind_parses_with_its_own_keys():
              "cut": "", "serial_ber": "ber = 1e-3", "can_corrupt": "probability = 0.1", "payload_error": "ber = 0.01",
              "silent": 'sensor = "imu"', "stuck": 'sensor = "wheels"', "bias": 'sensor = "imu"\nvalue = 0.1',
              "noise": 'sensor = "imu"\nstd = 0.01', "beyond_range": "angle_deg = 60.0", "kill": "",
-             "restart": "periods = 5"}
+             "restart": "periods = 5", "future_step": 'messages = ["WHEELS"]\noffset = 20000',
+             "absurd_status": "state = 4\nreason = 7", "torque_beyond": "torque_Nm = -16.0", "foreign_hash": ""}
     assert set(extra) == set(KINDS)
     for kind, keys in extra.items():
         sc = load(f'[[faults]]\nkind = "{kind}"\nstart_s = 0.1\nseed = 3\n{keys}\n')

@@ -9,8 +9,8 @@ link that loses, repeats and adds frames (seeded), the missed, late and foreign 
 from __future__ import annotations
 
 import collections
-import math
 import random
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -21,6 +21,7 @@ from hypothesis import strategies as st
 
 from pipebot.designer.firmware_build import build_firmware
 from pipebot.designer.wire import REASONS, STATES
+from pipebot.hil.contract.answers import AnswerGuard
 from pipebot.hil.contract.run_errors import HilError
 from pipebot.hil.contract.hold import Hold
 from pipebot.hil.contract.outcome import RunOutcome, guarded
@@ -79,12 +80,13 @@ def reference_run(doc, sc, link, wire: Wire, rec: Recorder, answer_timeout_s: fl
     out = RunOutcome()
     v_raw = r.setpoint_raw(sc.setpoint(0.0))
     hold = Hold(sc.faults.hold_periods)
-    max_in_row = max(2, math.ceil(MAX_SILENCE_S / answer_timeout_s))
+    max_silence = max(MAX_SILENCE_S, 2 * answer_timeout_s)
     torque_id = wire.by_name["TORQUE"].can_id
+    guard = AnswerGuard.of(wire)
     with guarded(out):
-        out.status = handshake(link, wire, doc, v_raw, False, rec)
-        out.firmware_hash32 = out.status["DESIGN_HASH"]
-        in_row = 0
+        out.status = handshake(link, wire, doc, v_raw, False, rec, guard, out.refuse)
+        out.firmware_hash32 = guard.hash32 = out.status["DESIGN_HASH"]
+        in_row, alive_at = 0, time.monotonic()
         for k in range(r.n_steps):
             t = k * r.ts
             want_raw = r.setpoint_raw(sc.setpoint(t))
@@ -100,6 +102,8 @@ def reference_run(doc, sc, link, wire: Wire, rec: Recorder, answer_timeout_s: fl
                 decoded = wire.decode_answer(can_id, data)
                 if decoded is None:
                     out.foreign_frames += 1
+                elif (why := guard.check_named(can_id, decoded[1], wire.by_id[can_id].signals)) is not None:
+                    out.refuse(why)
                 elif decoded[0] == "TORQUE":
                     if decoded[1]["STEP"] == k & 0xFFFF and torque is None:
                         torque = decoded[1]
@@ -110,12 +114,11 @@ def reference_run(doc, sc, link, wire: Wire, rec: Recorder, answer_timeout_s: fl
             if torque is None:
                 out.missed_steps += 1
                 in_row += 1
-                if in_row >= max_in_row:
-                    raise HilError(f"the firmware did not answer {in_row} steps in a row, from step "
-                                   f"{k - in_row + 1} (t = {(k - in_row + 1) * r.ts:.3f} s), "
-                                   f"{answer_timeout_s:g} s each")
+                if time.monotonic() - alive_at >= max_silence:  # silence is time since the last answer
+                    raise HilError(f"the firmware did not answer for {time.monotonic() - alive_at:.2f} s: {in_row} "
+                                   f"steps in a row, from step {k - in_row + 1} (t = {(k - in_row + 1) * r.ts:.3f} s)")
             else:
-                in_row = 0
+                in_row, alive_at = 0, time.monotonic()
             tau = hold.apply(None if torque is None else
                              np.array([torque["TAU1"], torque["TAU2"], torque["TAU3"]], dtype=float) * r.tau_lsb)
             state = STATES[out.status.get("STATE", 0)] if out.status else "INIT"
@@ -141,7 +144,7 @@ def one_run(doc, sc, fw, folder: Path, reference: bool, wrap=None, timeout: floa
         out, error = None, str(exc)
     finally:
         rec.close()
-    return ({k: v for k, v in vars(out).items() if k != "wall_s"} if out else error,
+    return ({k: v for k, v in vars(out).items() if k not in ("wall_s", "answer_wait")} if out else error,  # clocks
             {name: (folder / name).read_bytes() for name in FILES})
 
 

@@ -46,6 +46,7 @@ def metrics(folder: Path) -> dict:
     m = json.loads((folder / "metrics.json").read_text())
     assert m["wall_s"] > 0
     del m["wall_s"], m["steps_per_s"]
+    m.pop("answer_wait", None)  # the Python loop's measured answer times (hil/contract/waits.py): clocks, like wall_s
     return m
 
 

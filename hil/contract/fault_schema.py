@@ -17,6 +17,14 @@ and the kinds' own keys (:data:`KEYS`): ``periods``/``extra_periods``
 ``wheels``) with ``signals`` (a subset of its signals), ``value`` (bias, in
 the signal's SI unit), ``std`` (noise), ``angle_deg`` (beyond_range).
 
+The hostile kinds (:data:`HOSTILE_KINDS`) are a stranger's frames, well formed
+(a valid CRC, the right length): ``future_step`` sends the firmware a copy of
+the step's SYNC or WHEELS with STEP = k + ``offset``; on the way back,
+``absurd_status`` sets a STATUS's STATE and REASON to ``state`` and ``reason``
+(outside their tables by default), ``torque_beyond`` sets a TORQUE's TAU1..3 to
++-``torque_Nm`` (by default the raw word's top, 32767 LSB: beyond the design's
+torque limit) and ``foreign_hash`` puts another design's hash in a STATUS.
+
 ``[actuators] hold_periods = N`` (default :data:`DEFAULT_HOLD_PERIODS`): a
 step with no torque answer keeps the last command for at most N periods, then
 the motor driver's command timeout applies zero torque.
@@ -38,7 +46,13 @@ from pipebot.common.validate import Validator, key_shown
 LINK_KINDS = ("drop", "delay", "duplicate", "reorder", "cut", "serial_ber", "can_corrupt", "payload_error")
 SENSOR_KINDS = ("silent", "stuck", "bias", "noise", "beyond_range")
 FIRMWARE_KINDS = ("kill", "restart")
-KINDS = LINK_KINDS + SENSOR_KINDS + FIRMWARE_KINDS
+HOSTILE_FROM_FIRMWARE = ("absurd_status", "torque_beyond", "foreign_hash")
+"""Hostile kinds that change the firmware's answers on their way to the harness (its checks must refuse them)."""
+HOSTILE_KINDS = ("future_step",) + HOSTILE_FROM_FIRMWARE
+"""A stranger's well-formed frames: to the firmware (future_step), or as the firmware's answers."""
+KINDS = LINK_KINDS + SENSOR_KINDS + FIRMWARE_KINDS + HOSTILE_KINDS
+STAMPED = ("SYNC", "WHEELS")
+"""The messages with a STEP stamp that ``future_step`` can send ahead."""
 DIRECTIONS = ("to_firmware", "from_firmware")
 SENSORS = {"imu": ("PHI", "PHIDOT", "PSI", "PSIDOT"), "wheels": ("OMEGA1", "OMEGA2", "OMEGA3")}
 """The sensor streams a sensor fault acts on: their message is the upper-case name (IMU, WHEELS)."""
@@ -61,6 +75,10 @@ KEYS: dict[str, tuple[str, ...]] = {
     "beyond_range": ("angle_deg", "signals"),
     "kill": (),           # killed for good: from the start to the end of the run
     "restart": ("periods",),  # killed, and a new firmware after `periods` periods (end_* not taken)
+    "future_step": ("messages", "probability", "offset"),
+    "absurd_status": ("probability", "state", "reason"),
+    "torque_beyond": ("probability", "torque_Nm"),
+    "foreign_hash": ("probability",),
 }
 """The keys each kind takes besides the common ones (kind, start/end, seed)."""
 
@@ -73,6 +91,10 @@ MAX_MESSAGES = 16
 MAX_BER = 0.5
 MAX_ABS_VALUE = 1e3
 MAX_HOLD_PERIODS = 100_000
+MAX_OFFSET = (1 << 16) - 1
+DEFAULT_OFFSET = 1000
+DEFAULT_STATE, DEFAULT_REASON = 200, 99
+MAX_TORQUE_NM = 1e3
 DEFAULT_HOLD_PERIODS = 2
 """Periods a motor driver keeps its last command when none comes (its command timeout), then zero torque."""
 
@@ -95,8 +117,8 @@ _FAULT_KEYS: tuple[tuple[str, str, str, str, str, str], ...] = (
     ("end_step", "int", "control period", "the end of the run", f"after start_step, at most {MAX_STEP}",
      "end (exclusive), by number"),
     ("seed", "int", "", "0", "0 to 2^63 - 1", "every random decision comes from it, per step and frame"),
-    ("messages", "list of string", "", "every message of its direction", f"1 to {MAX_MESSAGES} message names",
-     "the messages a link fault acts on"),
+    ("messages", "list of string", "", "every message of its direction (future_step: SYNC)",
+     f"1 to {MAX_MESSAGES} message names (future_step: SYNC, WHEELS)", "the messages a link fault acts on"),
     ("direction", "string", "", '"to_firmware"', " or ".join(f'"{d}"' for d in DIRECTIONS), "which way it acts"),
     ("probability", "float", "", "1", "0 to 1", "chance per frame"),
     ("periods", "int", "control period", "0 (restart: required)", f"0 to {MAX_PERIODS} (restart: 1 to {MAX_PERIODS})",
@@ -110,6 +132,14 @@ _FAULT_KEYS: tuple[tuple[str, str, str, str, str, str], ...] = (
     ("value", "float", "the signal's SI unit", "0", f"-{MAX_ABS_VALUE:g} to {MAX_ABS_VALUE:g}", "the bias step"),
     ("std", "float", "the signal's SI unit", "required", f"0 to {MAX_ABS_VALUE:g}", "standard deviation of the burst"),
     ("angle_deg", "float", "deg", "1.5 x the design's ranges.angle_rad", "-360 to 360", "the tilt read"),
+    ("offset", "int", "control period", str(DEFAULT_OFFSET), f"1 to {MAX_OFFSET}",
+     "future_step: the stranger's STEP is k + offset (modulo 2^16)"),
+    ("state", "int", "", str(DEFAULT_STATE), "0 to 255", "absurd_status: STATUS.STATE put in (outside its table "
+     "from 4)"),
+    ("reason", "int", "", str(DEFAULT_REASON), "0 to 255", "absurd_status: STATUS.REASON put in (outside its "
+     "table from 7)"),
+    ("torque_Nm", "float", "N*m", "the raw word's top (32767 LSB)", f"-{MAX_TORQUE_NM:g} to {MAX_TORQUE_NM:g}",
+     "torque_beyond: TAU1, TAU3 get it and TAU2 its negative (saturated to the raw word)"),
 )
 KEY_DOCS: tuple[KeyDoc, ...] = (
     *(KeyDoc(f"faults[].{key}", kind, unit, default, rng, f"{doc}; {_takers(key)}")
@@ -148,6 +178,10 @@ class Fault:
     value: float = 0.0
     std: float = 0.0
     angle_deg: float | None = None
+    offset: int = DEFAULT_OFFSET
+    state: int = DEFAULT_STATE
+    reason: int = DEFAULT_REASON
+    torque_Nm: float | None = None   # None: the raw word's top
 
     @property
     def label(self) -> str:
@@ -226,6 +260,22 @@ def _fault(i: int, raw: Any, duration_s: float) -> Fault:
     args["seed"] = _v.integer(f"{at}.seed", raw.get("seed", 0), 0, MAX_SEED)
     if "messages" in raw:
         args["messages"] = _names(f"{at}.messages", raw["messages"])
+        if kind == "future_step":
+            for name in args["messages"]:
+                if name not in STAMPED:
+                    raise FaultSpecError(f"{at}.messages: {name!r} carries no STEP (one of {', '.join(STAMPED)})")
+    elif kind == "future_step":
+        args["messages"] = ("SYNC",)
+    if kind in HOSTILE_FROM_FIRMWARE:  # they act on the firmware's answers, whatever the direction key says
+        args["direction"] = "from_firmware"
+        args["messages"] = ("TORQUE",) if kind == "torque_beyond" else ("STATUS",)
+    if "offset" in raw:
+        args["offset"] = _v.integer(f"{at}.offset", raw["offset"], 1, MAX_OFFSET)
+    for key in ("state", "reason"):
+        if key in raw:
+            args[key] = _v.integer(f"{at}.{key}", raw[key], 0, 255)
+    if "torque_Nm" in raw:
+        args["torque_Nm"] = _v.number(f"{at}.torque_Nm", raw["torque_Nm"], -MAX_TORQUE_NM, MAX_TORQUE_NM)
     if "direction" in raw:
         args["direction"] = _v.one_of(f"{at}.direction", raw["direction"], DIRECTIONS)
     if "probability" in raw:

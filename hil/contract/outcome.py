@@ -27,12 +27,20 @@ class RunOutcome:
     late_answers: int = 0       # TORQUEs answering another step than the one awaited: booked, not acted on
     foreign_frames: int = 0     # received frames that are no answer of the firmware (another node on a shared bus)
     fault_metrics: dict[str, float | None] = field(default_factory=dict)  # hil/faults/fault_metrics.py
+    refused_answers: dict[str, int] = field(default_factory=dict)  # by reason (hil/contract/answers.py): not acted on
+    other_messages: dict[str, dict[str, int]] = field(default_factory=dict)  # the last of each other firmware message
+    answer_wait: dict[str, float | int | bool | None] = field(default_factory=dict)  # AnswerClock.figures() (waits.py)
 
     def note(self, name: str, raw: dict[str, int]) -> None:
-        """Book a STATUS, COUNTERS, REJECTS or SEQUENCE message from the firmware (others are ignored)."""
+        """Book a message from the firmware that :class:`pipebot.hil.contract.answers.AnswerGuard` passed.
+
+        STATUS, COUNTERS, REJECTS and SEQUENCE have fields of their own; any other firmware message (one a
+        newer firmware adds) is kept by name in :attr:`other_messages`, the last of each.
+        """
         if name == "STATUS":
             self.status = raw
-            state = STATES[raw["STATE"]]
+            s = raw["STATE"]
+            state = STATES[s] if 0 <= s < len(STATES) else f"STATE {s}"  # the guard refuses these before: never here
             if not self.states_seen or self.states_seen[-1] != state:
                 self.states_seen.append(state)
         elif name == "COUNTERS":
@@ -41,6 +49,12 @@ class RunOutcome:
             self.rejects = raw
         elif name == "SEQUENCE":
             self.sequence = raw
+        else:
+            self.other_messages[name] = raw
+
+    def refuse(self, why: str) -> None:
+        """Count one answer refused for ``why`` (a reason of hil/contract/answers.py)."""
+        self.refused_answers[why] = self.refused_answers.get(why, 0) + 1
 
 
 @contextlib.contextmanager

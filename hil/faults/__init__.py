@@ -3,6 +3,8 @@
 - :mod:`pipebot.hil.faults.sensor_faults`: silent, stuck, biased, noisy or beyond-range sensor streams;
 - :mod:`pipebot.hil.faults.link_faults`: lost, late, duplicated, reordered, cut or corrupted frames;
 - :mod:`pipebot.hil.faults.firmware_faults`: the firmware killed, or killed and restarted (:class:`FarEnd`);
+- :mod:`pipebot.hil.faults.hostile_faults`: a stranger's well-formed frames (a future STEP to the firmware; an
+  absurd STATUS, a TORQUE beyond the limit, another design's hash as the firmware's answers);
 - :mod:`pipebot.hil.faults.shadow`: the firmware's own compiled app as a model, fed what the firmware got
   and, separately, only what arrived intact (corrupted frames acted on);
 - :mod:`pipebot.hil.faults.injector`: the layer the lockstep runner steps through;

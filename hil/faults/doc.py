@@ -12,7 +12,9 @@ EXPLAINED = """\
   command is kept 2 periods, then zero).
 - **recover**: from the fault's end to the first answer in RUN.
 - **rejected**: the firmware's own counters over the run (REJECTS: BAD_FRAME, OUT_OF_RANGE, ...;
-  SEQUENCE.DUPLICATES), and the frames the harness's deframer dropped where it models a byte stream.
+  SEQUENCE.DUPLICATES; GUARDS.FAR_STEP, stamps too far from the last), the frames the harness's deframer
+  dropped where it models a byte stream, and the answers the harness refused (*harness refused*: a STATUS
+  outside its tables or with another design's hash, a TORQUE beyond the torque limit; hil/contract/answers.py).
 - **corrupt accepted**: steps whose torques differ from the firmware's own compiled application (the SIL
   library) fed only the frames that arrived intact: a corrupted frame was acted on. Counted once per
   frame (the model then takes the firmware's state).
@@ -39,6 +41,16 @@ and the firmware in the lockstep runner (hil/faults/injector.py), the same way o
   new one: a new host program on a new pty, a new host program joining the same CAN hub, a new QEMU; the
   harness reconnects and primes it with the same handshake as at the start, and the torque jump across
   the restart is measured).
+- **hostile** (hil/faults/hostile_faults.py): a stranger's well-formed frames (a valid CRC, the right
+  length). `future_step`: before the step's own SYNC or WHEELS (`messages`, default SYNC), a copy of it
+  stamped STEP = k + `offset` (default 1000): the firmware must reject a stamp that far and answer the next
+  real step (docs/firmware.md); the copy is not intact, so a firmware acting on it counts in *corrupt
+  accepted*. On the way back: `absurd_status` (STATE = `state`, REASON = `reason`, default 200 and 99,
+  outside their tables), `torque_beyond` (TAU1, TAU2, TAU3 = +-`torque_Nm`, default the raw word's top,
+  32767 LSB = 16 N*m, beyond the 15 N*m limit) and `foreign_hash` (another design's hash in a STATUS). The
+  harness checks every answer against the design before it acts on it and refuses these (a refused TORQUE
+  is a missing answer: the wheels hold, then zero); `fault_hostile_accepted` counts the ones it acted on
+  (0), `fault_refused_answers` the refusals, by reason in metrics.json's `refused_answers`.
 
 Every random decision comes from the fault's seed, per step and frame (numpy's generator seeded with
 `[seed, fault index, step]`), never from the wall clock. The firmware's own compiled application, fed
@@ -60,8 +72,19 @@ deframer there); the harness's model counts the CRC drops instead.
 
 ### A real lossy link
 
-Without any `[[faults]]` the runner does not know what is lost: a step whose answer does not come within
-0.25 s is a counted missed step (the wheels hold the last command, then zero), and only 8 unexplained
-misses in a row (2 s of silence) end the run. Over a proxy that loses 10 % of the frames, or flips bits at
-1e-3, `pipebot hil --transport serial` now runs to the end (tests/test_faults_run.py).
+Without any `[[faults]]` the runner does not know what is lost, so it waits for every answer, and a step
+whose answer does not come in time is a counted missed step (the wheels hold the last command, then zero).
+In time means (hil/contract/waits.py, `AnswerClock`): within `--answer-timeout` (default 1 s) as long as
+every answer came, so a slow answer on a loaded host is waited for and the torques do not depend on the
+load; once a wait ran out with no answer, within TCP's retransmission timeout of the measured answer times,
+srtt + 4 rttvar, clamped to [5 ms, `--answer-timeout`], so a lost answer costs a few ms on a fast link (an
+answer that comes after its wait ran out was slow, not lost, and raises the wait at once). The run ends on
+silence, not on a count of misses: 2 s of wall time since the firmware last answered a step (at least two
+full waits), so a dead firmware is told within about 2 s and a lossy but live link runs to the end. The
+wait's figures are in metrics.json (`answer_wait`). Over a proxy losing 10 % of the frames each way,
+paper-3 (2,000 steps) at default settings now completes: over can in 6.3 s (219 missed steps, a wait of
+6 ms at the end), over serial in 17.1 s (573 missed, 26 ms: the proxy's Python relay on a loaded 2-core
+machine answers in 4 +- 5 ms). It used to end at step 72 (serial) or 5 (can), "did not answer 2 steps in
+a row", and took 100 s and 58 s with `--answer-timeout 0.25` (benchmarks/bench_lossy_link.py;
+tests/test_adaptive_timeout.py, tests/test_faults_run.py).
 """

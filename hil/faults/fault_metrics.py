@@ -32,6 +32,7 @@ class Book:
         self.watchdog = int(doc["inputs"]["config"]["firmware"]["watchdog_periods"])
         self.tau_lsb = tau_lsb
         self.corrupt_accepted = 0
+        self.hostile_accepted = 0  # a stranger's answer the runner acted on (hil/faults/hostile_faults.py)
         self.model_mismatch = 0
         self.off_nominal = 0
         self.angle_tol_deg = angle_tol_deg
@@ -73,7 +74,7 @@ class Book:
         """The messages the harness got in step k: counters kept (first and last of each kind)."""
         for can_id, data in msgs:
             c = wire.by_id.get(can_id)
-            if c is None or c.name not in ("COUNTERS", "REJECTS", "SEQUENCE"):
+            if c is None or c.name not in ("COUNTERS", "REJECTS", "SEQUENCE", "GUARDS"):  # GUARDS: where it exists
                 continue
             try:
                 raw = c.decode(data)
@@ -130,6 +131,10 @@ class Book:
                          ("unknown_id", "UNKNOWN_ID")):
             m[f"fault_rejects_{key}"] = self._delta("REJECTS", sig)
         m["fault_duplicates_dropped"] = self._delta("SEQUENCE", "DUPLICATES")
+        m["fault_far_step_rejected"] = self._delta("GUARDS", "FAR_STEP")  # None: a firmware without GUARDS
+        m["fault_hostile_frames"] = float(tx.hostile + rx.hostile)
+        m["fault_hostile_accepted"] = float(self.hostile_accepted)
+        m["fault_refused_answers"] = float(sum(out.refused_answers.values()))
         if self.last_answer_before_kill is not None and self.first_answer_after_restart is not None:
             m["fault_torque_jump_Nm"] = self.tau_lsb * max(abs(a - b) for a, b in zip(
                 self.first_answer_after_restart, self.last_answer_before_kill))

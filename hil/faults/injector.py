@@ -33,6 +33,7 @@ from pipebot.hil.contract.port import Link, MessageLog, Msg
 from pipebot.hil.contract.step_messages import clock_message, setpoint_message, step_messages
 from pipebot.hil.contract.waits import ANSWER_TIMEOUT_S
 from pipebot.hil.faults.fault_metrics import Book
+from pipebot.hil.faults.hostile_faults import hostile_stages
 from pipebot.hil.faults.link_faults import ByteStreamModel, Frame, Pipeline
 from pipebot.hil.faults.sensor_faults import SensorFaults
 from pipebot.hil.faults.shadow import Shadow
@@ -78,8 +79,10 @@ class Injector:
                                    f"({', '.join(sorted(wire.by_name))})")
         cfg = doc["inputs"]["config"]
         self.sensors = SensorFaults(plan.faults, wire, period_s, n_steps, float(cfg["ranges"]["angle_rad"]))
-        self.to_fw = Pipeline(plan.faults, "to_firmware", period_s, n_steps)
-        self.from_fw = Pipeline(plan.faults, "from_firmware", period_s, n_steps)
+        hostile = hostile_stages(wire.scale("TORQUE", "TAU1"))
+        self.to_fw = Pipeline(plan.faults, "to_firmware", period_s, n_steps, hostile)
+        self.from_fw = Pipeline(plan.faults, "from_firmware", period_s, n_steps, hostile)
+        self.hostile_rx: list[Msg] = []  # this step's hostile answers handed to the runner (book: acted on?)
         self.ids = {m.can_id & 0xFF: m.can_id for m in wire.by_name.values()}
         self.tx_bytes = ByteStreamModel(self.ids, self.to_fw.stats, self.to_fw.draws)
         self.rx_bytes = ByteStreamModel(self.ids, self.from_fw.stats, self.from_fw.draws)
@@ -197,12 +200,17 @@ class Injector:
         frames = [Frame(self.wire.by_id[c].name if c in self.wire.by_id else "?", c, d, step=k) for c, d in got]
         frames = self.from_fw.process(k, frames)
         out: list[Msg] = []
+        self.hostile_rx = []
         for j, fr in enumerate(frames):
             if fr.ber is not None or not self.rx_bytes.idle:  # the harness's own deframer, on every transport
-                out += [(a.can_id, a.data) for a in self.rx_bytes.frame(fr, k, j)]
+                accepted = self.rx_bytes.frame(fr, k, j)
+                out += [(a.can_id, a.data) for a in accepted]
+                self.hostile_rx += [(a.can_id, a.data) for a in accepted if a.hostile]
             else:
                 self.rx_bytes.seq = (self.rx_bytes.seq + 1) & 0xFF
                 out.append((fr.can_id, fr.data))
+                if fr.hostile:
+                    self.hostile_rx.append((fr.can_id, fr.data))
         self.book_.delivered(k, out, self.wire)
         return out
 
@@ -212,6 +220,13 @@ class Injector:
         """After the runner acted on step k: the TORQUE that answered it (raw, in the wire's signal order),
         what the wheels got and the firmware's reported state."""
         answer = None if torque is None else dict(zip(self.torque_signals, torque))
+        for can_id, data in self.hostile_rx:  # did the runner act on a stranger's answer? (it must refuse them)
+            c = self.wire.by_id[can_id]
+            raw = c.unpack(data)
+            if (c.name == "TORQUE" and torque is not None and tuple(torque) == raw) or \
+                    (c.name == "STATUS" and status == dict(zip(c.signals, raw))):
+                self.book_.hostile_accepted += 1
+        self.hostile_rx = []
         self.book_.step_result(k, answer, tau, STATES[status.get("STATE", 0)] if status else "INIT",
                                REASONS[status.get("REASON", 0)] if status else "NONE", x)
 

@@ -50,6 +50,7 @@ class Frame:
     intact: bool = True                 # False: its bits were changed on the way
     ber: Fault | None = None            # serial_ber: flip the framed bytes at the physical layer
     step: int = 0                       # the step it was sent in (a delayed frame arrives later)
+    hostile: bool = False               # made or changed by a hostile kind (hil/faults/hostile_faults.py)
 
 
 class Draws:
@@ -101,6 +102,7 @@ class Stats:
     bits_flipped: int = 0
     ber_frames: int = 0              # serial_ber: frames with at least one bit flipped
     crc_rejected: int = 0            # serial_ber: frames the deframer dropped
+    hostile: int = 0                 # frames a hostile kind made or changed (hil/faults/hostile_faults.py)
 
 
 class Stage:
@@ -224,12 +226,14 @@ class Pipeline:
     of the frames that the message-level faults let through.
     """
 
-    def __init__(self, faults: Any, direction: str, period_s: float, n_steps: int) -> None:
+    def __init__(self, faults: Any, direction: str, period_s: float, n_steps: int,
+                 more: dict[str, Any] | None = None) -> None:
         self.stats = Stats()
         self.draws = Draws()
-        chosen = [f for f in faults if f.kind in STAGES and (f.kind == "cut" or f.direction == direction)]
+        stages = {**STAGES, **(more or {})}  # more: the hostile kinds' (hil/faults/hostile_faults.py)
+        chosen = [f for f in faults if f.kind in stages and (f.kind == "cut" or f.direction == direction)]
         chosen.sort(key=lambda f: f.kind == "serial_ber")  # stable: the physical layer last
-        self.stages = [STAGES[f.kind](f, *f.steps(period_s, n_steps), self.stats, self.draws) for f in chosen]
+        self.stages = [stages[f.kind](f, *f.steps(period_s, n_steps), self.stats, self.draws) for f in chosen]
 
     def process(self, k: int, frames: list[Frame]) -> list[Frame]:
         """Step k's frames after every stage."""
@@ -284,7 +288,8 @@ class ByteStreamModel:
                 continue
             data = bytes(pf.data)
             same = can_id == original.can_id and data == original.data
-            got.append(Frame(original.name if same else "?", can_id, data, same and original.intact, step=original.step))
+            got.append(Frame(original.name if same else "?", can_id, data, same and original.intact, step=original.step,
+                             hostile=same and original.hostile))
         bad = self.parser.counters.dropped
         self.stats.crc_rejected += bad - self._bad_before
         self._bad_before = bad

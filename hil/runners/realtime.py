@@ -34,6 +34,7 @@ import numpy as np
 
 from pipebot.designer.wire import REASONS, STATES
 from pipebot.hil.contract.run_errors import HilError
+from pipebot.hil.contract.answers import AnswerGuard
 from pipebot.hil.contract.outcome import RunOutcome, guarded
 from pipebot.hil.contract.port import Link
 from pipebot.hil.contract.step_messages import setpoint_message, step_messages
@@ -100,14 +101,14 @@ def validity(late_periods: int, periods: int, max_gap_s: float | None, ts: float
 def run_realtime(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire, recorder: Recorder,
                  allow_hash_mismatch: bool = False,
                  progress: Callable[[int, int], None] | None = None, out: RunOutcome | None = None,
-                 timing: dict[str, Any] | None = None) -> tuple[RunOutcome, dict[str, Any]]:
+                 timing: dict[str, Any] | None = None, build_dir: Any = None) -> tuple[RunOutcome, dict[str, Any]]:
     """Run ``scenario`` in real time; returns the outcome and the timing figures.
 
     ``out`` and ``timing`` (new ones by default) are filled on every path, so
     a caller that passes its own has the steps done and the figures of a run
     that failed or was interrupted.
     """
-    r = rig(doc, scenario, wire)
+    r = rig(doc, scenario, wire, build_dir)  # build_dir: where the compiled plant is cached (the run's)
     ts, plant, sensors, tau_lsb, n_steps, setpoint_raw = r.ts, r.plant, r.sensors, r.tau_lsb, r.n_steps, r.setpoint_raw
     out = RunOutcome() if out is None else out
     timing = {} if timing is None else timing
@@ -127,6 +128,10 @@ def run_realtime(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
             out.foreign_frames += 1
             return tau
         name, raw = decoded
+        why = guard.check_named(got[0], raw, wire.by_id[got[0]].signals)  # hil/contract/answers.py
+        if why is not None:
+            out.refuse(why)  # not acted on: the torque in force stays
+            return tau
         if name == "TORQUE":
             arrival = time.monotonic()
             arrivals.append(arrival)
@@ -136,6 +141,7 @@ def run_realtime(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
         out.note(name, raw)
         return tau
 
+    guard = AnswerGuard.of(wire)  # every answer checked against the design before it is acted on
     latencies: list[float] = []
     arrivals: list[float] = []
     sent_at = np.zeros(n_steps)  # when each period's frames left, on the monotonic clock
@@ -143,8 +149,8 @@ def run_realtime(doc: dict[str, Any], scenario: Scenario, link: Link, wire: Wire
     t0 = time.monotonic()
     try:
         with guarded(out):
-            out.status = handshake(link, wire, doc, v_raw, allow_hash_mismatch, recorder)
-            out.firmware_hash32 = out.status["DESIGN_HASH"]
+            out.status = handshake(link, wire, doc, v_raw, allow_hash_mismatch, recorder, guard, out.refuse)
+            out.firmware_hash32 = guard.hash32 = out.status["DESIGN_HASH"]
             t0 = time.monotonic()
             for k in range(n_steps):
                 deadline = t0 + k * ts

@@ -128,6 +128,7 @@ def run_sil_batch(doc: dict[str, Any], scenario: Scenario, art: Artifacts, wire:
     out.status = booked.status or status
     out.firmware_hash32 = status["DESIGN_HASH"]
     out.counters, out.rejects, out.sequence = booked.counters, booked.rejects, booked.sequence
+    out.other_messages = booked.other_messages  # GUARDS (and any newer firmware message), as the loop books them
     out.states_seen = booked.states_seen
     out.foreign_frames = booked.foreign_frames
     out.missed_steps, out.late_answers = run.missed_steps, run.late_answers
