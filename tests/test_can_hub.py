@@ -462,13 +462,16 @@ def test_stop_closes_every_client_within_its_bound():
 
 
 def test_max_clients_is_a_bound_not_a_crash():
-    """Past the cap with every client on a channel, a newcomer is refused (evictions:
-    tests/test_can_hub_hostile.py)."""
+    """Past the cap with every client on a channel (none idle), a newcomer is told and refused
+    (evictions: tests/test_can_hub_hostile.py, tests/test_can_hub_evict.py)."""
     with CanHub(HOST, 0, max_clients=2) as hub:
         a, b = RawClient(hub).handshake(), RawClient(hub).handshake()
         c = RawClient(hub)
         c.sock.settimeout(5.0)
-        assert c.sock.recv(100) == b""
+        told = b""
+        while chunk := c.sock.recv(100):
+            told += chunk
+        assert told == b"< error hub full: every node is active >"
         assert hub.wait_until(lambda s: s.rejected == 1 and s.clients == 2)
         for x in (a, b, c):
             x.close()

@@ -267,7 +267,8 @@ def test_junk_costs_its_sender_the_connection_and_delays_the_others_by_a_bound(h
 
 @pytest.mark.alone
 def test_hundreds_of_idle_connections_lock_nobody_out_and_are_closed_within_the_timeout():
-    """The 64-client cap evicts the oldest connection still before ``open``; idle ones time out."""
+    """The pending pool (apart from the 64 nodes) evicts the oldest connection still before ``open``
+    when full; idle ones time out."""
     with CanHub(HOST, 0, handshake_timeout=1.0) as hub:
         idle = [socket.create_connection((HOST, hub.port), timeout=5.0) for _ in range(300)]
         t0 = time.monotonic()
@@ -287,7 +288,7 @@ def test_hundreds_of_idle_connections_lock_nobody_out_and_are_closed_within_the_
 
 
 def test_past_the_cap_the_newest_unopened_connection_evicts_the_oldest():
-    with CanHub(HOST, 0, max_clients=3) as hub:
+    with CanHub(HOST, 0, max_clients=3, max_pending=2) as hub:
         node = socket.create_connection((HOST, hub.port), timeout=5.0)
         node.sendall(b"< open vcan0 >")
         assert hub.wait_until(lambda s: any(c.mode == "bcm" for c in hub.clients()))

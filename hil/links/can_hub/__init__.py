@@ -21,8 +21,12 @@ so the CLI's parser can read :mod:`~pipebot.hil.links.can_hub.hub_options` witho
   rawmode clients of its channel, and the frame counters.
 - :mod:`~pipebot.hil.links.can_hub.limits` -- what one client may cost, and the
   reasons a connection is closed.
+- :mod:`~pipebot.hil.links.can_hub.admission` -- the two pools of connections
+  (before ``open``, and the bus nodes), bounded, in the order evictions take them.
+- :mod:`~pipebot.hil.links.can_hub.door` -- who gets in: accepting under a flood,
+  making room, evicting an idle node or refusing a newcomer when the hub is full.
 - :mod:`~pipebot.hil.links.can_hub.serving_loop` -- what the serving thread does:
-  accept, read, relay, flush, the timers.
+  read, relay, flush, the timers (and the door's accepting).
 - :mod:`~pipebot.hil.links.can_hub.server` -- :class:`~pipebot.hil.links.can_hub.server.CanHub`:
   start and stop with bounded waits, the counters.
 - :mod:`~pipebot.hil.links.can_hub.stats` -- :class:`~pipebot.hil.links.can_hub.stats.HubStats`,
@@ -62,12 +66,19 @@ Behaviour, and where it differs from a real socketcand
     more than :data:`~pipebot.hil.links.can_hub.limits.MAX_ERRORS_PER_S` (64)
     malformed elements in one second, closes that client's connection;
   - a connection that has not sent ``< open CHANNEL >`` within
-    ``handshake_timeout`` (5 s) is closed; at ``max_clients`` (64) open
-    connections a new one closes the oldest that has not opened a channel
-    yet, and is refused only if every one has (then counted in
-    :attr:`HubStats.rejected`), so idle connections cannot lock a bus node
-    out. A local process that opens a channel on 64 connections still can:
-    the cap is what bounds the hub's memory;
+    ``handshake_timeout`` (5 s) is closed. Such connections have a pool of
+    their own, apart from the bus nodes (``max_pending``, 1,024): a new one
+    beyond it evicts the oldest, once what that one sent has been read, so
+    a flood of connections cannot take a node's place nor evict a good
+    client whose ``< open >`` has arrived;
+  - at ``max_clients`` (64) nodes (connections past ``open``), a newcomer's
+    ``open`` evicts the node idle the longest, if it has sent no well-formed
+    command for ``idle_after`` (10 s), telling it
+    ``< error idle node evicted: the hub is full >``; if none is idle the
+    newcomer is told ``< error hub full: every node is active >`` and closed
+    (counted in :attr:`HubStats.rejected`). A local process that keeps 64
+    nodes active still locks newcomers out: the cap is what bounds the
+    hub's memory;
   - a client that does not read loses the newest frames once ``out_limit``
     bytes (256 KiB) are queued for it, beside a kernel send buffer fixed at
     :data:`~pipebot.hil.links.can_hub.limits.SNDBUF` (counted in

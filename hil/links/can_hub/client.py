@@ -39,8 +39,8 @@ class Client:
     """
 
     __slots__ = ("sock", "peer", "name", "state", "channel", "reader", "out", "out_limit",
-                 "hold_until", "want_write", "errors", "dropped", "connected_at", "_window",
-                 "_window_errors")
+                 "hold_until", "want_write", "errors", "dropped", "connected_at", "last_active",
+                 "_window", "_window_errors")
 
     def __init__(self, sock: socket.socket, peer: tuple, number: int, out_limit: int,
                  now: float = 0.0) -> None:
@@ -57,6 +57,7 @@ class Client:
         self.errors = 0
         self.dropped = 0                      # frames not queued to it: its queue was full
         self.connected_at = now
+        self.last_active = now                # its latest well-formed command (monotonic s)
         self._window = now                    # start of the second its errors are counted in
         self._window_errors = 0
 

@@ -56,6 +56,11 @@ Other commands:
   use it; a C driver may use it as a liveness check.
 - ``< bcmmode >`` leaves rawmode (answered ``< ok >``; the client stops
   receiving frames but may still ``send``, as in socketcand's BCM mode).
+- ``< error ... >`` (hub -> client) only just before the hub closes the
+  connection because it is full: ``< error idle node evicted: the hub is full >``
+  to an idle node evicted for a newcomer, ``< error hub full: every node is
+  active >`` to a newcomer refused (docs/can-hub.md, "Full house and connection
+  floods"). Malformed input is never answered (see the package notes).
 - CAN FD, because it is trivial: ``< fdsend ID FLAGS LEN DATA... >`` (FLAGS hex,
   LEN decimal, one of 0..8, 12, 16, 20, 24, 32, 48, 64) is relayed as
   ``< fdframe ID FLAGS(%02X) SECONDS.USECONDS HEXDATA >``, as socketcand does.
@@ -80,6 +85,15 @@ OK = b"< ok >"
 """The answer to ``open``, ``rawmode`` and ``bcmmode``."""
 ECHO = b"< echo >"
 """The answer to ``< echo >``."""
+EVICTED_IDLE_ERROR = b"< error idle node evicted: the hub is full >"
+"""What a node evicted to make room for a newcomer is told before the hub closes it.
+
+python-can reads every ``< error X ... >`` as an error frame with id ``X`` in hex; "idle" is not
+hex, so its ``recv()`` raises ``CanError`` quoting the text, the one sign of the close it gets."""
+FULL_ERROR = b"< error hub full: every node is active >"
+"""What a newcomer is told, instead of ``< hi >`` or of the ``< ok >`` to its ``open``, when the
+hub's nodes are all open and none is idle; then it is closed. python-can's constructor raises
+``CanError: Expected '< hi >' got: '< error hub full ... >'`` (or ``'< ok >'``)."""
 NEEDS_OPEN = frozenset(("send", "fdsend", "rawmode", "bcmmode"))
 """Commands that are only valid once a channel is open."""
 

@@ -13,6 +13,7 @@ import threading
 import time
 from collections.abc import Callable
 
+from pipebot.hil.links.can_hub.limits import IDLE_AFTER, MAX_PENDING
 from pipebot.hil.links.can_hub.serving_loop import ServingLoop
 from pipebot.hil.links.can_hub.stats import ClientInfo, HubStats
 
@@ -29,10 +30,13 @@ class CanHub:
     port : int
         TCP port; ``0`` picks a free one (read it from :attr:`port`).
     max_clients : int
-        Most connections open at once. A new one beyond it closes the oldest
-        connection that has not opened a channel yet (counted as
-        :data:`~pipebot.hil.links.can_hub.limits.EVICTED`); if every one has, the new one is closed at once
-        (counted in :attr:`HubStats.rejected`).
+        Most bus nodes: connections that have opened a channel. When that many
+        are open, a newcomer's ``< open >`` evicts the node silent the longest
+        if it has been idle for ``idle_after`` s or more (told with an
+        ``< error ... >``, counted as
+        :data:`~pipebot.hil.links.can_hub.limits.EVICTED_IDLE`); if none is, the
+        newcomer is told the hub is full and closed, at its connect or at its
+        ``open`` (counted in :attr:`HubStats.rejected`).
     out_limit : int
         Most bytes queued for one client. A frame that does not fit is not
         queued to that client (the newest is dropped, as a full SocketCAN
@@ -46,14 +50,25 @@ class CanHub:
     handshake_timeout : float
         Seconds a connection may stay without ``< open CHANNEL >``; then it
         is closed (counted as :data:`~pipebot.hil.links.can_hub.limits.HANDSHAKE_TIMEOUT`).
+    max_pending : int
+        Most connections before ``open``, apart from the nodes. A new one
+        beyond it evicts the oldest, once what that one sent has been read
+        (counted as :data:`~pipebot.hil.links.can_hub.limits.EVICTED`).
+        Lowered, when the hub is made, to a quarter of the process's file-descriptor
+        limit (``RLIMIT_NOFILE``) if that is less.
+    idle_after : float
+        Seconds without a well-formed command after which a node may be
+        evicted to make room (see ``max_clients``).
 
     Notes
     -----
-    Memory is bounded by the limits: per connection at most ``out_limit``
-    bytes queued, :data:`~pipebot.hil.links.can_hub.element_reader.MAX_COMMAND` bytes of an
-    unfinished element and one turn's :data:`~pipebot.hil.links.can_hub.limits.TURN_BYTES`, for at most
-    ``max_clients`` connections (16 MiB of queues with the defaults), and
-    in the kernel, a send buffer of :data:`~pipebot.hil.links.can_hub.limits.SNDBUF` (doubled) per connection.
+    Memory is bounded by the limits: per node at most ``out_limit`` bytes
+    queued (a pending connection receives no frames: ``< hi >`` at most), per
+    connection :data:`~pipebot.hil.links.can_hub.element_reader.MAX_COMMAND` bytes of an
+    unfinished element, and one turn's :data:`~pipebot.hil.links.can_hub.limits.TURN_BYTES`;
+    for ``max_clients`` nodes and ``max_pending`` pending connections, 16 MiB
+    of queues and 1 MiB of unfinished elements with the defaults; and in the
+    kernel, a send buffer of :data:`~pipebot.hil.links.can_hub.limits.SNDBUF` (doubled) per node.
 
     Examples
     --------
@@ -64,15 +79,19 @@ class CanHub:
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0, *, max_clients: int = 64,
                  out_limit: int = 1 << 18, rawmode_grace: float = 0.1,
-                 handshake_timeout: float = 5.0) -> None:
+                 handshake_timeout: float = 5.0, max_pending: int = MAX_PENDING,
+                 idle_after: float = IDLE_AFTER) -> None:
         if not 0 <= port <= 65535:
             raise ValueError(f"port {port} out of range 0..65535")
         if max_clients < 1 or out_limit < 64 or rawmode_grace < 0 or not handshake_timeout > 0:
             raise ValueError("max_clients >= 1, out_limit >= 64, rawmode_grace >= 0 and "
                              "handshake_timeout > 0 required")
+        if max_pending < 1 or not 0 <= idle_after < float("inf"):
+            raise ValueError("max_pending >= 1 and a finite idle_after >= 0 required")
         self._host = host
         self._req_port = port
-        self._loop = ServingLoop(max_clients, out_limit, rawmode_grace, handshake_timeout)
+        self._loop = ServingLoop(max_clients, out_limit, rawmode_grace, handshake_timeout,
+                                 _within_descriptors(max_pending), idle_after)
         self._thread: threading.Thread | None = None
         self._stopped = False
 
@@ -223,3 +242,15 @@ class CanHub:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def _within_descriptors(max_pending: int) -> int:
+    """``max_pending``, or a quarter of the process's soft descriptor limit if that is less (at least 1)."""
+    try:
+        import resource  # Unix only; elsewhere the pool keeps its size and EMFILE is handled as it comes
+        soft = resource.getrlimit(resource.RLIMIT_NOFILE)[0]
+    except (ImportError, OSError, ValueError):
+        return max_pending
+    if soft == resource.RLIM_INFINITY or soft <= 0:
+        return max_pending
+    return max(1, min(max_pending, soft // 4))

@@ -6,7 +6,8 @@ iteration that read it, with no task or callback hop: read, parse, append to eac
 ``send()`` at once. One thread (rather than a thread per client) also gives the single global frame
 order without locks. What it does with each command, and where that differs from a real socketcand,
 is in the package notes (hil/links/can_hub/__init__.py); what a client may cost it, and why it closes
-a connection, in hil/links/can_hub/limits.py. Starting and stopping the thread is
+a connection, in hil/links/can_hub/limits.py; who gets in, and who makes room, in
+hil/links/can_hub/door.py. Starting and stopping the thread is
 :class:`pipebot.hil.links.can_hub.server.CanHub`'s.
 """
 from __future__ import annotations
@@ -17,32 +18,34 @@ import socket
 import threading
 import time
 
+from pipebot.hil.links.can_hub.admission import Admission
 from pipebot.hil.links.can_hub.bus import Bus
 from pipebot.hil.links.can_hub.client import NOBUS, RAW, Client
+from pipebot.hil.links.can_hub.door import Door, close_told
 from pipebot.hil.links.can_hub.element_reader import Overlong
-from pipebot.hil.links.can_hub.limits import (EVICTED, HANDSHAKE_TIMEOUT, INTERNAL_ERROR, LOGGED_ERRORS_PER_CLIENT,
-                                              MAX_ERRORS_PER_S, OVERLONG, SNDBUF, TOO_MANY_ERRORS, TURN_BYTES,
-                                              WARNINGS_PER_S)
-from pipebot.hil.links.can_hub.protocol import ECHO, HI, OK, Bcmmode, Echo, FdSend, Malformed, Open, Rawmode, Send
+from pipebot.hil.links.can_hub.limits import (BACKLOG, HANDSHAKE_TIMEOUT, INTERNAL_ERROR, LOGGED_ERRORS_PER_CLIENT,
+                                              MAX_ERRORS_PER_S, OVERLONG, TOO_MANY_ERRORS, TURN_BYTES, WARNINGS_PER_S)
+from pipebot.hil.links.can_hub.protocol import ECHO, OK, Bcmmode, Echo, FdSend, Malformed, Open, Rawmode, Send
 from pipebot.hil.links.can_hub.stats import ClientInfo, HubStats
 
 log = logging.getLogger("pipebot.hil.links.can_hub")
 
 
-class ServingLoop:
+class ServingLoop(Door):
     """The listening socket, the clients, the bus and the counters, served by one thread (:meth:`serve`).
 
     Parameters
     ----------
-    max_clients, out_limit, rawmode_grace, handshake_timeout
+    max_clients, out_limit, rawmode_grace, handshake_timeout, max_pending, idle_after
         As :class:`pipebot.hil.links.can_hub.server.CanHub` takes them (checked there).
 
     Every attribute but :attr:`stopping` is written by the serving thread only; :meth:`stats` and
     :meth:`clients` read them from any thread.
     """
 
-    def __init__(self, max_clients: int, out_limit: int, rawmode_grace: float, handshake_timeout: float) -> None:
-        self._max_clients = max_clients
+    def __init__(self, max_clients: int, out_limit: int, rawmode_grace: float, handshake_timeout: float,
+                 max_pending: int, idle_after: float) -> None:
+        self._house = Admission(max_clients, max_pending, idle_after)
         self._out_limit = out_limit
         self._grace = rawmode_grace
         self._handshake_timeout = handshake_timeout
@@ -58,9 +61,9 @@ class ServingLoop:
         """Notified on every client event (connect, open, rawmode, close): what ``CanHub.wait_until`` waits on."""
         self._clients: dict[int, Client] = {}  # by fileno
         self._bus = Bus()
-        # Both by id(client), in insertion order; a client is in each at most once.
+        # By id(client), in insertion order (the pools before and after `open` are self._house's).
         self._held: dict[int, Client] = {}     # in its rawmode grace: hold_until is set
-        self._pending: dict[int, Client] = {}  # not opened yet: oldest (first deadline) first
+        self._listen_paused_until: float | None = None  # accept failed for want of descriptors
         self._n_total = 0
         self._n_errors = 0
         self._n_rejected = 0
@@ -79,7 +82,7 @@ class ServingLoop:
         OSError
             The address cannot be bound (for example the port is in use); nothing is left open.
         """
-        listener = socket.create_server((host, port), backlog=64)
+        listener = socket.create_server((host, port), backlog=BACKLOG)
         try:
             listener.setblocking(False)
             self.address = listener.getsockname()[:2]
@@ -105,12 +108,13 @@ class ServingLoop:
                         errors=self._n_errors, rejected=self._n_rejected,
                         last_error=self._last_error, disconnected=dict(self._disconnected),
                         queued=sum(len(c.out) for c in clients),
-                        buffered=sum(c.reader.pending for c in clients))
+                        buffered=sum(c.reader.pending for c in clients), pending=self._house.pending)
 
     def clients(self) -> list[ClientInfo]:
         """What the loop knows about each open connection, oldest first."""
+        now = time.monotonic()
         return [ClientInfo(c.name, tuple(c.peer[:2]), c.state, c.channel, len(c.out), c.errors,
-                           c.dropped, c.reader.pending)
+                           c.dropped, c.reader.pending, now - c.last_active)
                 for c in list(self._clients.values())]
 
     def wake(self) -> None:
@@ -139,11 +143,12 @@ class ServingLoop:
         self.running.set()
         try:
             while not self.stopping:
+                listening = False
                 for key, mask in self._sel.select(self._next_timeout()):
                     client = key.data
                     if client is None:
                         if key.fileobj is self._listener:
-                            self._accept()
+                            listening = True
                         else:
                             self._drain_wake()
                         continue
@@ -157,6 +162,8 @@ class ServingLoop:
                     except Exception:  # a bug: it costs this client, never the bus
                         log.exception("can-hub: internal error serving %s", client.name)
                         self._disconnect(client, INTERNAL_ERROR)
+                if listening:  # after the clients: a good one's `< open >` is read before more come in
+                    self._accept()
                 self._run_timers()
         except Exception:  # pragma: no cover - a bug; keep it visible, shut down cleanly
             log.exception("can-hub serving loop failed")
@@ -179,41 +186,6 @@ class ServingLoop:
         except BlockingIOError:
             pass
 
-    def _accept(self) -> None:
-        assert self._listener is not None and self._sel is not None
-        for _ in range(64):  # bounded per wake-up; the rest on the next one
-            try:
-                sock, peer = self._listener.accept()
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError as exc:  # e.g. EMFILE: keep serving the others
-                log.warning("can-hub: accept failed: %s", exc)
-                return
-            if len(self._clients) >= self._max_clients and self._pending:
-                self._disconnect(next(iter(self._pending.values())), EVICTED)
-            if len(self._clients) >= self._max_clients:
-                self._n_rejected += 1
-                log.log(self._level(logging.WARNING), "can-hub: refusing %s:%s, %d clients open",
-                        peer[0], peer[1], len(self._clients))
-                sock.close()
-                continue
-            try:
-                sock.setblocking(False)
-                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SNDBUF)
-            except OSError:
-                sock.close()
-                continue
-            self._n_total += 1
-            client = Client(sock, peer, self._n_total, self._out_limit, time.monotonic())
-            self._clients[sock.fileno()] = client
-            self._pending[id(client)] = client
-            self._sel.register(sock, selectors.EVENT_READ, client)
-            log.debug("can-hub: %s connected", client.name)
-            client.queue(HI)
-            self._flush(client)
-            self._notify()
-
     def _on_readable(self, client: Client) -> None:
         try:
             chunk = client.sock.recv(TURN_BYTES)
@@ -228,6 +200,7 @@ class ServingLoop:
         if client.hold_until is not None:
             self._release_hold(client)  # it sent something: its handshake is over
         touched: dict[int, Client] = {id(client): client}
+        now = time.monotonic()  # one reading for the chunk: a node's activity needs no finer time
         for item in client.reader.items(chunk):  # stops early once the client is closed
             if isinstance(item, Overlong):  # not a command, whatever follows: cut it off
                 self._error(client, item)
@@ -235,14 +208,14 @@ class ServingLoop:
             elif isinstance(item, str):
                 self._error(client, item)
             else:
-                self._command(client, item, touched)
+                self._command(client, item, touched, now)
             if client.closed:
                 break  # the rest of its input goes with it; what it sent still goes out
         for receiver in touched.values():
             if not receiver.closed:
                 self._flush(receiver)
 
-    def _command(self, client: Client, body: bytes, touched: dict[int, Client]) -> None:
+    def _command(self, client: Client, body: bytes, touched: dict[int, Client], now: float) -> None:
         if client.hold_until is not None:
             self._release_hold(client)  # it sent something: its handshake is over
         was = client.state
@@ -251,8 +224,9 @@ class ServingLoop:
         except Malformed as exc:
             self._error(client, str(exc))
             return
-        if was == NOBUS and client.state != NOBUS:
-            self._pending.pop(id(client), None)
+        if was == NOBUS and client.state != NOBUS and not self._admit(client, now):
+            return
+        self._house.active(client, now)
         if isinstance(cmd, (Send, FdSend)):
             for receiver in self._bus.deliver(client, cmd):
                 touched[id(receiver)] = receiver
@@ -301,11 +275,13 @@ class ServingLoop:
         self._held.pop(id(client), None)
 
     def _next_timeout(self) -> float | None:
-        """Seconds until the next hold ends or handshake deadline passes; None if there is none."""
+        """Seconds until the next hold ends, handshake deadline passes or pause ends; None if none."""
         deadlines = [c.hold_until for c in self._held.values() if c.hold_until is not None]
-        for client in self._pending.values():  # the oldest has the first deadline
-            deadlines.append(client.connected_at + self._handshake_timeout)
-            break
+        oldest = self._house.oldest_pending()  # the oldest has the first deadline
+        if oldest is not None:
+            deadlines.append(oldest.connected_at + self._handshake_timeout)
+        if self._listen_paused_until is not None:
+            deadlines.append(self._listen_paused_until)
         return max(0.0, min(deadlines) - time.monotonic()) if deadlines else None
 
     def _run_timers(self) -> None:
@@ -315,11 +291,11 @@ class ServingLoop:
             self._release_hold(client)
             if not client.closed:
                 self._flush(client)
-        while self._pending:
-            client = next(iter(self._pending.values()))
+        while (client := self._house.oldest_pending()) is not None:
             if client.connected_at + self._handshake_timeout > now:
                 break
             self._disconnect(client, HANDSHAKE_TIMEOUT)
+        self._resume_listening(now)
 
     def _close(self, client: Client, why: str) -> None:
         if client.closed:
@@ -327,17 +303,14 @@ class ServingLoop:
         log.debug("can-hub: %s closed: %s", client.name, why)
         self._bus.leave(client)
         self._release_hold(client)
-        self._pending.pop(id(client), None)
+        self._house.remove(client)
         self._clients.pop(client.sock.fileno(), None)
         if self._sel is not None:
             try:
                 self._sel.unregister(client.sock)
             except (KeyError, ValueError):
                 pass
-        try:
-            client.sock.close()
-        except OSError:
-            pass
+        close_told(client.sock)
         self._notify()
 
     def _disconnect(self, client: Client, reason: str) -> None:

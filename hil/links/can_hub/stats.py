@@ -25,21 +25,27 @@ class HubStats:
     errors : int
         Malformed commands and garbage dropped.
     rejected : int
-        Connections refused because ``max_clients`` were open, all of them
-        past ``open`` (none could be evicted).
+        Newcomers refused because ``max_clients`` nodes (connections past
+        ``open``) were open and none was idle, so none could be evicted; each
+        was told ``< error hub full ... >`` at its connect or at its ``open``.
     last_error : str or None
         What the latest malformed input (or connection closed by the hub)
         was, for diagnosis.
     disconnected : dict[str, int]
         Connections the hub closed, by reason (the reasons are the
-        constants of :mod:`pipebot.hil.links.can_hub.server`: ``"overlong element"``,
-        ``"too many errors"``, ``"handshake timeout"``, ``"evicted"``,
-        ``"internal error"``). Clients that left on their own are not in it.
+        constants of :mod:`pipebot.hil.links.can_hub.limits`: ``"overlong element"``,
+        ``"too many errors"``, ``"handshake timeout"``, ``"evicted"`` (before
+        ``open``, the pending pool full), ``"evicted idle"`` (an idle node,
+        for a newcomer), ``"internal error"``). Clients that left on their own
+        and newcomers refused (:attr:`rejected`) are not in it.
     queued : int
         Bytes queued to all clients now (each at most ``out_limit``).
     buffered : int
         Bytes of unfinished elements held for all clients now (each at most
         :data:`~pipebot.hil.links.can_hub.element_reader.MAX_COMMAND`).
+    pending : int
+        Connections open now that have not opened a channel yet (the rest of
+        :attr:`clients` are bus nodes).
     """
 
     clients: int = 0
@@ -54,6 +60,7 @@ class HubStats:
     disconnected: dict[str, int] = field(default_factory=dict)
     queued: int = 0
     buffered: int = 0
+    pending: int = 0
 
 
 @dataclass(frozen=True)
@@ -78,6 +85,9 @@ class ClientInfo:
         Frames not queued to this client because its queue was full.
     buffered : int
         Bytes of an unfinished element held for it.
+    idle_s : float
+        Seconds since its latest well-formed command (since it connected, if
+        none): a node idle for ``idle_after`` s may be evicted from a full hub.
     """
 
     name: str
@@ -88,3 +98,4 @@ class ClientInfo:
     errors: int
     dropped: int = 0
     buffered: int = 0
+    idle_s: float = 0.0
