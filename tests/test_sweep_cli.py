@@ -20,6 +20,8 @@ SPEC = """
 name = "small"
 description = "a small sweep for the tests"
 scenario = "paper-3"
+[checks]
+use = "all"
 [fixed]
 "scenario.duration_s" = 0.12
 [[grid]]
@@ -116,7 +118,7 @@ def test_json_summary_list_and_quiet_when_piped(spec_file, tmp_path, capsys):
     assert cli.main(["sweep", str(spec_file), "-o", str(tmp_path), "--engine", "float", "--workers", "1", "--json",
                      "--plots", "none"]) == 0
     cap = capsys.readouterr()
-    assert cap.err == ""
+    assert cap.err.startswith("sweep: estimate 4 runs x 120 steps on float") and cap.err.count("\n") == 1
     assert json.loads(cap.out) == json.loads((tmp_path / "summary.json").read_text())
     assert not list(tmp_path.glob("*.png"))
     assert cli.main(["sweep", "--list"]) == 0

@@ -14,6 +14,14 @@
     [fixed]                             # optional: key paths set in every run
     "scenario.duration_s" = 1.0
 
+    [checks]                            # optional: what each run is judged by; absent or use = []: no checks
+    use = ["phi stabilized"]            # names of the scenario's [[checks]], or use = "all"
+    [[checks.add]]                      # more checks, in the scenario's [[checks]] format
+    name = "tilt settles in 1.5 s"
+    metric = "phi_settle_s"
+    compare = "<="
+    threshold = 1.5
+
     [[grid]]                            # any number: their cartesian product
     key = "scenario.initial.phi_deg"    # scenario.<key path> or config.<section>.<key>
     linspace = [-40.0, 40.0, 41]        # start, stop, count; or values = [...]
@@ -34,9 +42,13 @@
 A key path names a scenario key (``scenario.initial.phi_deg``, ``scenario.plant.diameter_m``,
 ``scenario.sensors.imu.bias[2]``: one element of a list) or a design config key (``config.pipe.diameter_m``,
 ``config.control.rate_hz``): a ``config.*`` parameter makes one design per distinct value set
-(hil/sweep/plan.py). The values themselves are checked by the scenario's and the config's own validators,
-run by run; here every count and number is bounded. A bad spec is one :class:`SpecError` line naming the key,
-in the words of :mod:`pipebot.common.validate`. hil/sweep/spec_files.py finds and reads the files.
+(hil/sweep/plan.py). ``[checks]`` chooses the checks each run is judged by: without it a run has
+no checks (its ``outcome``, stabilized / saturated / failed, is judged anyway); the names in ``use`` and the
+entries of ``add`` are checked against the scenario when the plan is made (hil/sweep/plan.py), by the
+scenario's own validator. docs/sweep.md describes every key. The values themselves are checked by the
+scenario's and the config's own validators, run by run; here every count and number is bounded. A bad spec
+is one :class:`SpecError` line naming the key, in the words of :mod:`pipebot.common.validate`.
+hil/sweep/spec_files.py finds and reads the files.
 """
 from __future__ import annotations
 
@@ -49,7 +61,7 @@ from typing import Any, Sequence
 from pipebot.common.errors import UserError, shown
 from pipebot.common.validate import Validator, span, suggest as _suggest
 from pipebot.designer import config as _config
-from pipebot.hil.contract.scenario_keys import KEY_DOCS as SCENARIO_KEY_DOCS, MAX_OVERRIDES
+from pipebot.hil.contract.scenario_keys import KEY_DOCS as SCENARIO_KEY_DOCS, MAX_CHECKS, MAX_OVERRIDES
 from pipebot.hil.contract.transports import ENGINES
 
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"), "truncnormal": ("mean", "std", "low", "high")}
@@ -101,6 +113,31 @@ class MonteCarlo:
 
 
 @dataclass(frozen=True)
+class Checks:
+    """The spec's ``[checks]``: the scenario's checks it uses (by name, or all) and the ones it adds.
+
+    Attributes
+    ----------
+    use_all : bool
+        ``use = "all"``: every check of the scenario.
+    use : tuple of str
+        The scenario's checks by name (empty with ``use_all``).
+    add : tuple of dict
+        ``[[checks.add]]`` entries as parsed, in the scenario's ``[[checks]]`` format (checked by the
+        scenario's validator when the plan is made).
+    """
+
+    use_all: bool = False
+    use: tuple[str, ...] = ()
+    add: tuple[dict[str, Any], ...] = ()
+
+    @property
+    def none(self) -> bool:
+        """No check chosen: the runs are judged by their outcome only."""
+        return not self.use_all and not self.use and not self.add
+
+
+@dataclass(frozen=True)
 class Spec:
     """A validated sweep spec (see the module docstring for the file)."""
 
@@ -115,6 +152,7 @@ class Spec:
     grids: tuple[Grid, ...] = ()
     monte_carlo: MonteCarlo | None = None
     source: str = ""
+    checks: Checks = Checks()
 
     @property
     def keys(self) -> list[str]:
@@ -153,7 +191,7 @@ def validate(raw: dict[str, Any], source: str = "", folder: Path | None = None,
     SpecError
         One line naming the first bad key.
     """
-    _known("", raw, ("name", "description", "scenario", "engine", "design", "fixed", "grid", "monte_carlo"))
+    _known("", raw, ("name", "description", "scenario", "engine", "design", "checks", "fixed", "grid", "monte_carlo"))
     name = _v.text("name", _required("name", raw), 64, min_chars=1, printable=True)
     scenario = _v.text("scenario", _required("scenario", raw), 4096)
     scenario = scenario if scenario in builtin_scenarios else _resolve(scenario, folder)
@@ -188,7 +226,7 @@ def validate(raw: dict[str, Any], source: str = "", folder: Path | None = None,
             raise SpecError(f"{k}: both fixed and swept")
     spec = Spec(name=name, scenario=scenario, description=_v.text("description", raw.get("description", ""), 2000),
                 engine=engine, preset=preset, config_path=config_path, discrete=discrete, fixed=fixed,
-                grids=grids, monte_carlo=mc, source=source)
+                grids=grids, monte_carlo=mc, source=source, checks=_checks(raw.get("checks", {})))
     if spec.n_runs > MAX_RUNS:
         raise SpecError(f"grid, monte_carlo.draws: {spec.n_runs} runs, at most {MAX_RUNS}")
     return spec
@@ -250,6 +288,30 @@ def _grids(value: Any) -> tuple[Grid, ...]:
             values = tuple(_value(f"{at}.values", v) for v in vs)
         out.append(Grid(key, values))
     return tuple(out)
+
+
+def _checks(value: Any) -> Checks:
+    if isinstance(value, list):
+        raise SpecError("checks: a sweep's checks are a table: [checks] use = [names of the scenario's checks] "
+                        "(or \"all\"), and [[checks.add]] for checks of its own")
+    c = _table("checks", value)
+    _known("checks", c, ("use", "add"))
+    use = c.get("use", [])
+    if use == "all":
+        use_all, names = True, ()
+    elif isinstance(use, list) and len(use) <= MAX_CHECKS:
+        use_all = False
+        names = tuple(_v.text(f"checks.use[{k}]", n, 200, min_chars=1) for k, n in enumerate(use))
+        for n in names:
+            if names.count(n) > 1:
+                raise SpecError(f"checks.use: {shown(n)} named twice")
+    else:
+        raise SpecError(f"checks.use: must be \"all\" or a list of at most {MAX_CHECKS} check names, got {shown(use)}")
+    add = c.get("add", [])
+    if not isinstance(add, list) or len(add) > MAX_CHECKS:
+        raise SpecError(f"checks.add: must be an array of at most {MAX_CHECKS} tables [[checks.add]]")
+    entries = tuple(dict(_table(f"checks.add[{k}]", a)) for k, a in enumerate(add))
+    return Checks(use_all, names, entries)
 
 
 def _monte_carlo(value: Any) -> MonteCarlo:

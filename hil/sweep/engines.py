@@ -53,6 +53,9 @@ class Chunk:
     designs : dict
         ``hash8 -> (design.json dict, build folder or "", Design or None)``: the designs the runs use (the
         float engine gets the designer's Design object, whose K has every digit, made once by the sweep).
+    checks : tuple of dict, optional
+        The ``[[checks]]`` tables every run is judged by in place of the scenario's (the sweep's
+        ``[checks]``; empty: none); None keeps the scenario's own.
     """
 
     engine: str
@@ -60,11 +63,14 @@ class Chunk:
     scenario_source: str
     runs: tuple[ChunkRun, ...]
     designs: dict[str, tuple[dict[str, Any], str, Any]]
+    checks: tuple[dict[str, Any], ...] | None = None
 
 
 def run_chunk(chunk: Chunk) -> list[dict[str, Any]]:
     """Every run of ``chunk``: one row each (:func:`pipebot.hil.sweep.rows.run_row` plus ``index`` and ``run_id``)."""
     raw = tomllib.loads(chunk.scenario_text)
+    if chunk.checks is not None:  # the sweep's checks, not the scenario's: every engine judges these
+        raw["checks"] = [dict(c) for c in chunk.checks]
     scenarios = [_scenario.validate(_scenario.with_overrides(raw, dict(r.overrides)), chunk.scenario_source)
                  for r in chunk.runs]
     if chunk.engine == "batch":

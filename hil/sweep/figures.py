@@ -4,8 +4,8 @@
   region of attraction, each run a cell coloured stabilized / saturated / failed (hil/sweep/rows.py);
   with two other grid parameters, ``map.png``, the same map over them (the diameter spec: the pipe the
   gains were designed for against the pipe the robot is in);
-- ``vs_<parameter>.png`` for each numeric swept parameter: the pass rate and the stabilized fraction
-  against it, and the slowest angle settling time (Monte Carlo values in 20 bins).
+- ``vs_<parameter>.png`` for each numeric swept parameter: the pass rate (when the spec chose checks) and
+  the stabilized fraction against it, and the slowest angle settling time (Monte Carlo values in 20 bins).
 """
 from __future__ import annotations
 
@@ -100,6 +100,7 @@ def _versus(plt, plan: Plan, rows: list[dict[str, Any]], key: str, path: Path) -
     else:
         group = np.searchsorted(values, x)
         centres = values
+    judged = any(r["passed"] is not None for r in rows)  # no check chosen: no pass line
     passed = np.array([bool(r["passed"]) for r in rows])
     stab = np.array([r["outcome"] != "failed" for r in rows])
     settle = np.array([max(_or_nan(r.get("metric.phi_settle_s")), _or_nan(r.get("metric.psi_settle_s")))
@@ -107,7 +108,8 @@ def _versus(plt, plan: Plan, rows: list[dict[str, Any]], key: str, path: Path) -
     have = [g for g in range(len(centres)) if np.any(group == g)]
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.4, 5.6), sharex=True)
     c = centres[have]
-    a1.plot(c, [passed[group == g].mean() for g in have], "o-", label="passed every check")
+    if judged:
+        a1.plot(c, [passed[group == g].mean() for g in have], "o-", label="passed every check")
     a1.plot(c, [stab[group == g].mean() for g in have], "s--", label="stabilized (saturated or not)")
     a1.set_ylim(-0.05, 1.05)
     a1.set_ylabel("fraction of runs")

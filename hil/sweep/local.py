@@ -6,6 +6,7 @@ import multiprocessing
 import os
 from typing import Any, Iterator
 
+from pipebot.common.child_process import worker_dies_with_parent
 from pipebot.hil.sweep.engines import Chunk, run_chunk
 
 CHUNK_TIMEOUT_S = 3600.0
@@ -35,7 +36,10 @@ def run_local(chunks: list[Chunk], workers: int) -> Iterator[list[dict[str, Any]
     # fork where there is one: the workers start with the harness already imported (seconds each on a loaded
     # machine); this process runs no thread at this point that a fork could copy mid-operation
     ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
-    with concurrent.futures.ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=ctx) as pool:
+    # each worker dies with this process, even one killed by SIGKILL (common/child_process.py)
+    with concurrent.futures.ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=ctx,
+                                                initializer=worker_dies_with_parent,
+                                                initargs=(os.getpid(),)) as pool:
         futures = [pool.submit(run_chunk, c) for c in chunks]
         try:
             pending = set(futures)

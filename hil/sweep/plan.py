@@ -23,6 +23,7 @@ from pipebot.designer.design_file import canonical_json
 from pipebot.common.errors import ConfigError, UserError
 from pipebot.common.tomlfile import read_text
 from pipebot.common.fileio import write_atomic
+from pipebot.common.validate import suggest
 from pipebot.hil.robot import scenario as _scenario
 from pipebot.hil.contract.sweep_schema import CONFIG_PREFIX, SCENARIO_PREFIX, MonteCarlo, Spec, SpecError
 
@@ -82,6 +83,13 @@ class Plan:
     scenario_source: str
     runs: list[Run]
     designs: dict[str, DesignEntry] = field(default_factory=dict)
+    checks: tuple[dict[str, Any], ...] = ()
+    """The checks every run is judged by (the spec's ``[checks]``), as ``[[checks]]`` tables of the scenario."""
+
+    @property
+    def check_names(self) -> list[str]:
+        """The chosen checks' names, in order (empty: no checks, the outcome is the verdict)."""
+        return [str(c["name"]) for c in self.checks]
 
 
 def draw_values(mc: MonteCarlo) -> tuple[list[list[float]], list[int]]:
@@ -137,6 +145,8 @@ def make_plan(spec: Spec, out_dir: Path | None = None) -> Plan:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise _scenario.ScenarioError(f"{source}: not valid TOML: {' '.join(str(exc).split())}") from None
+    checks = chosen_checks(spec, raw, source)
+    raw = {**raw, "checks": [dict(c) for c in checks]}
     base_seed = _scenario.validate(raw, source).sensors.seed
     grid_points = list(itertools.product(*[[(g.key, v) for v in g.values] for g in spec.grids]))
     mc = spec.monte_carlo
@@ -171,7 +181,38 @@ def make_plan(spec: Spec, out_dir: Path | None = None) -> Plan:
             run = Run(index, run_id, tuple(values), overrides, entry.hash8, int(seed))
             _check_run(run, raw, source, entry, where)
             runs.append(run)
-    return Plan(spec, text, source, runs, by_hash)
+    return Plan(spec, text, source, runs, by_hash, checks)
+
+
+def chosen_checks(spec: Spec, raw: dict[str, Any], source: str) -> tuple[dict[str, Any], ...]:
+    """The ``[[checks]]`` tables the runs are judged by: the scenario's that ``[checks] use`` names, then ``add``.
+
+    Raises
+    ------
+    SpecError
+        A name the scenario has no check of, or an added check its validator refuses (one line).
+    """
+    own = [c for c in raw.get("checks", []) if isinstance(c, dict)]
+    names = [str(c.get("name")) for c in own]
+    if spec.checks.use_all:
+        picked = list(own)
+    else:
+        picked = []
+        for name in spec.checks.use:
+            if name not in names:
+                raise SpecError(f"checks.use: {source} has no check {name!r}{suggest(name, names)}; its checks: "
+                                f"{', '.join(repr(n) for n in names) or 'none'}")
+            picked.append(own[names.index(name)])
+    out = tuple(picked) + spec.checks.add
+    # the scenario's own validator: metrics known, thresholds well formed (the added ones, named as the spec
+    # names them), then the names unique over the chosen and the added
+    for which, checks in (("add", spec.checks.add), ("", out)):
+        try:
+            _scenario.validate({**raw, "checks": [dict(c) for c in checks]}, source)
+        except _scenario.ScenarioError as exc:
+            text = str(exc).replace("checks[", "checks.add[", 1) if which else f"checks.use and checks.add: {exc}"
+            raise SpecError(f"{text} (the sweep's [checks], over {source})") from None
+    return out
 
 
 def _design(spec: Spec, cfg_raw: dict[str, Any], cfg_source: str, cfg_values: tuple[tuple[str, Any], ...],
@@ -210,9 +251,9 @@ def _params(doc: dict[str, Any]):
 
 
 def scenario_of(plan: Plan, run: Run) -> _scenario.Scenario:
-    """The validated scenario of one run."""
-    return _scenario.validate(_scenario.with_overrides(tomllib.loads(plan.scenario_text), dict(run.overrides)),
-                              plan.scenario_source)
+    """The validated scenario of one run, with the sweep's checks in place of the scenario's."""
+    raw = {**tomllib.loads(plan.scenario_text), "checks": [dict(c) for c in plan.checks]}
+    return _scenario.validate(_scenario.with_overrides(raw, dict(run.overrides)), plan.scenario_source)
 
 
 def rerun_command(plan: Plan, run: Run, transport: str = "sil") -> str:

@@ -6,8 +6,10 @@ the run: a list is written as JSON text); ``outcome`` (stabilized, saturated, fa
 ``headroom_bits`` and ``headroom_signal`` (the least log2 of limit / max |raw| over the firmware's
 fixed-point inputs, integrators and derivative states, and which: the batch engine measures them; empty for
 the other engines: hil/sweep/rows.py), ``steps``, ``error``; ``metric.<name>`` for every metric of
-hil/results/metrics.py; ``check.<name>`` for each check of the scenario; and ``rerun``, the command that
-runs that one case alone.
+hil/results/metrics.py; ``check.<name>`` for each check the spec's ``[checks]`` chose, whether it held
+(``passed``: no check fails the run, a ``known`` one failing does not; empty when it chose none: the outcome
+is then the verdict); and ``rerun``, the command that runs that one case alone (``pipebot hil`` judges the
+scenario's own checks).
 """
 from __future__ import annotations
 
@@ -50,7 +52,7 @@ def table(plan: Plan, rows: list[dict[str, Any]], engine: str) -> list[dict[str,
     if missing or len(by_index) != len(plan.runs):
         raise RuntimeError(f"{len(missing)} of {len(plan.runs)} runs did not come back (first: "
                            f"{missing[:3]}); the table would be incomplete")
-    check_cols = list(dict.fromkeys(k for r in rows for k in r if k.startswith("check.")))
+    check_cols = [f"check.{name}" for name in plan.check_names]
     transport = rerun_transport(engine)
     out = []
     for run in plan.runs:
@@ -95,8 +97,10 @@ def _column(pa, values: list[Any]):
 def summary(plan: Plan, rows: list[dict[str, Any]], engine: str, wall_s: float, workers: str) -> dict[str, Any]:
     """summary.json: how many runs, pass rates, outcomes, the worst case of each metric with its run."""
     n = len(rows)
-    checks = [k for k in (rows[0] if rows else {}) if k.startswith("check.")]
-    failing = [r for r in rows if not r["passed"]]
+    names = plan.check_names
+    judged = bool(names)
+    failed_checks = [r for r in rows if r["passed"] is False]
+    failing = [r for r in rows if r["outcome"] == "failed" or r["passed"] is False]
     worst: dict[str, Any] = {}
     for col in ["peak_torque_Nm", "saturation_s", "headroom_bits", *[f"metric.{k}" for k in METRICS]]:
         have = [r for r in rows if isinstance(r[col], (int, float)) and math.isfinite(r[col])]
@@ -111,8 +115,12 @@ def summary(plan: Plan, rows: list[dict[str, Any]], engine: str, wall_s: float, 
         "runs": n, "designs_made": len(plan.designs), "wall_s": wall_s,
         "runs_per_s": n / wall_s if wall_s > 0 else None,
         "swept": plan.spec.keys,
-        "passed": n - len(failing), "pass_rate": (n - len(failing)) / n if n else None,
-        "pass_rate_per_check": {k[len("check."):]: sum(1 for r in rows if r[k]) / n for k in checks} if n else {},
+        "checks": names,
+        # None without checks: nothing was judged, so nothing passed or failed (the outcomes say how it went)
+        "passed": n - len(failed_checks) if judged else None,
+        "failed_checks": len(failed_checks) if judged else None,
+        "pass_rate": (n - len(failed_checks)) / n if judged and n else None,
+        "pass_rate_per_check": {k: sum(1 for r in rows if r[f"check.{k}"]) / n for k in names} if n else {},
         "outcomes": {o: sum(1 for r in rows if r["outcome"] == o) for o in ("stabilized", "saturated", "failed")},
         "errors": sum(1 for r in rows if r["error"]),
         "worst": worst,

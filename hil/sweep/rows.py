@@ -114,7 +114,9 @@ def run_row(sc: Scenario, arrays: dict[str, np.ndarray] | None, states_seen: Seq
                saturation_s=None if sat_steps is None else sat_steps * ts, sat_steps=sat_steps,
                headroom_bits=headroom[0], headroom_signal=headroom[1],
                outcome="failed" if not stabilized else ("saturated" if sat_steps else "stabilized"),
-               passed=bool(not error and n > 1 and all(c.passed for c in checks)))
+               # no check chosen: nothing to pass (None), the outcome is the verdict; else the one rule of every
+               # command (hil/contract/checks.py): a check declared known fails the run only once it holds
+               passed=bool(not error and n > 1 and not any(c.fails for c in checks)) if checks else None)
     row.update({f"metric.{k}": metrics[k] for k in METRICS})
     row.update({f"check.{c.name}": c.passed for c in checks})
     return row
