@@ -266,4 +266,6 @@ def test_reproduce_stops_every_run_on_sigterm_and_exits_143(tmp_path):
     for folder in out.glob("runs/*"):  # every run that started wrote its folder
         m = json.loads((folder / "metrics.json").read_text())
         assert m["steps"] == rows_on_disk(folder)
-    assert not (out / "reproduction.md").exists()
+    # the table of what ran (hil/runners/run_stop.py): the runs the signal kept from the end say so
+    assert json.loads((out / "reproduction.json").read_text())["interrupted_by"] == "SIGTERM"
+    assert "interrupted by SIGTERM" in (out / "reproduction.md").read_text()

@@ -46,6 +46,7 @@ class Interrupted(KeyboardInterrupt):
 
 class _State:
     owner: int | None = None   # the pid that installed the handlers
+    worker = False             # a pool's worker (install_in_worker): once stopped, it runs nothing more
     deferring = 0              # depth of deferred() blocks
     raised: int | None = None  # the signal already raised (later ones are only noted)
     pending: int | None = None  # a signal noted while deferring
@@ -93,8 +94,17 @@ def install_in_worker() -> None:
     next run it is handed stops at once, so that a stopped pool ends quickly.
     """
     _State.owner, _State.deferring, _State.raised, _State.pending = os.getpid(), 1, None, None
+    _State.worker = True
     for s in STOP_SIGNALS:
         signal.signal(s, _handler)
+
+
+def stop_noted() -> int | None:
+    """The stop signal this process has seen (raised or only noted), or None: a worker checks it before it
+    starts a run, so that a stopped pool starts nothing more."""
+    if not active():
+        return None
+    return _State.raised if _State.raised is not None else _State.pending
 
 
 def active() -> bool:
@@ -140,7 +150,8 @@ def release() -> None:
 def allowed() -> Iterator[None]:
     """Inside a :func:`deferred` block: let a signal raise at once here (the run itself).
 
-    A signal noted before the block is raised on entry.
+    A signal noted before the block is raised on entry; in a pool's worker, so is one already raised (by an
+    earlier run): a stopped worker runs nothing more, whatever it is handed after the signal.
     """
     depth, _State.deferring = _State.deferring, 0
     try:
@@ -148,6 +159,8 @@ def allowed() -> Iterator[None]:
             signum, _State.pending = _State.pending, None
             _State.raised = signum
             raise Interrupted(signum)
+        if _State.worker and _State.raised is not None and active():
+            raise Interrupted(_State.raised)
         yield
     finally:
         _State.deferring = depth

@@ -7,10 +7,14 @@ import subprocess
 import time
 from pathlib import Path
 
+from pipebot.common.child_process import die_with_parent
 from pipebot.common.errors import UserError
 
 START_TIMEOUT_S = 2.0
 STOP_TIMEOUT_S = 2.0
+PARENT_ENV = "PIPEBOT_PARENT_PID"
+"""The host program's parent, for the program itself to check: it exits when its parent is gone
+(firmware/ports/posix/pb_host_main.c, on Linux), also if the parent died before it could ask to be told."""
 
 
 def terminate(proc: subprocess.Popen, timeout: float = STOP_TIMEOUT_S) -> int | None:
@@ -48,9 +52,11 @@ class FirmwareProcess:
         if not self.program.is_file():
             raise FirmwareError(f"{self.program}: no firmware program; run `pipebot build` first")
         # its own session: a Ctrl-C at the terminal reaches the harness only, which stops this program
-        # after the run is written (hil/contract/interrupt.py), instead of both racing to end the run
+        # after the run is written (hil/contract/interrupt.py), instead of both racing to end the run; and
+        # it dies with this process, even one killed by SIGKILL (common/child_process.py)
         self.proc = subprocess.Popen([str(self.program), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     stdin=subprocess.DEVNULL, start_new_session=True)
+                                     stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=die_with_parent(),
+                                     env={**os.environ, PARENT_ENV: str(os.getpid())})
         self.announced: str | None = None
         if announce is not None:
             try:

@@ -15,6 +15,7 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
+from pipebot.common.child_process import worker_dies_with_parent
 from pipebot.common.errors import UserError
 from pipebot.designer.firmware_build import Artifacts
 from pipebot.hil.results.plots import start_method
@@ -44,9 +45,24 @@ def default_jobs() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def _worker_start(parent: int) -> None:
+    """A worker's initializer: it dies with ``parent`` (even one killed by SIGKILL), and stops in order on a
+    stop signal (hil/contract/interrupt.py)."""
+    worker_dies_with_parent(parent)
+    interrupt.install_in_worker()
+
+
 def _run_one(doc: dict[str, Any], name: str, transport: str, art: Artifacts, folder: Path,
              plot: bool, progress: bool = True) -> RunResult:
-    """One paper run (in a worker process): the scenario is loaded there, by name."""
+    """One paper run (in a worker process): the scenario is loaded there, by name.
+
+    A worker that has seen a stop signal starts nothing more: the run raises
+    :class:`~pipebot.hil.contract.interrupt.Interrupted` at once, with no result
+    and no folder (the table says "not run: interrupted").
+    """
+    signum = interrupt.stop_noted()
+    if signum is not None:
+        raise interrupt.Interrupted(signum)
     return run(doc, scenarios.load(name), art, TransportOptions(transport=transport), folder, plot=plot,
                progress=progress)
 
@@ -74,9 +90,10 @@ class RunPool:
         if self.jobs > 1:
             for stream in (sys.stdout, sys.stderr):  # forked workers would flush their copies again
                 stream.flush()
-            # each worker stops its run in order on a stop signal and writes its folder (hil/contract/interrupt.py)
+            # each worker stops its run in order on a stop signal and writes its folder (hil/contract/interrupt.py),
+            # and dies with this process, even one killed by SIGKILL (common/child_process.py)
             self._pool = ProcessPoolExecutor(self.jobs, mp_context=multiprocessing.get_context(start_method()),
-                                             initializer=interrupt.install_in_worker)
+                                             initializer=_worker_start, initargs=(os.getpid(),))
         return self
 
     def _args(self, key: tuple[str, str]) -> tuple:
@@ -136,6 +153,9 @@ class RunPool:
             key = self._queue.pop(0)
             try:
                 self._futures[key].set_result(_run_one(*self._args(key)))
+            except interrupt.Interrupted as exc:  # stopped here: its result (the run so far) is in the exception
+                self._futures[key].set_exception(exc)
+                raise
             except Exception as exc:  # noqa: BLE001 - raised again by result(), as from a worker
                 self._futures[key].set_exception(exc)
             return
@@ -143,12 +163,44 @@ class RunPool:
         if pending and not wait(pending, timeout=RUN_TIMEOUT_S, return_when=FIRST_COMPLETED)[0]:
             raise UserError(f"no run finished within {RUN_TIMEOUT_S:g} s")
 
+    def after_stop(self, key: tuple[str, str]) -> tuple[RunResult | None, bool]:
+        """Run ``key`` once the pool was stopped by a signal: ``(result, complete)``.
+
+        ``(result, True)`` for a run that finished; ``(the run so far, False)`` for one the signal stopped;
+        ``(None, False)`` for one that never started. Another error is raised, as by :meth:`result`.
+        """
+        f = self._futures.get(key)
+        if f is None or f.cancelled() or not f.done():  # None: the signal came before it was submitted
+            return None, False
+        exc = f.exception(timeout=0)
+        if isinstance(exc, interrupt.Interrupted):
+            return exc.result, False
+        return self.result(key), True
+
     def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if isinstance(exc, interrupt.Interrupted):
+            self._stop(exc.signum)
         if self._socketcan_thread is not None:  # the box bounds its own run (socketcan_runs.BOX_TIMEOUT_S)
             self._socketcan_thread.join(timeout=socketcan_runs.BOX_TIMEOUT_S)
         if self._pool is not None:
-            if isinstance(exc, interrupt.Interrupted):  # stopped: pass the signal on (a SIGTERM reached only us)
-                for proc in list(self._pool._processes.values()):  # noqa: SLF001 - the pool keeps no public list
-                    with contextlib.suppress(OSError):
-                        os.kill(proc.pid, exc.signum)
             self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def _stop(self, signum: int) -> None:
+        """A stop signal: start nothing more, stop what runs (each run writes its folder), at once.
+
+        The runs not started are cancelled; the workers get the signal (a SIGTERM or a ``kill -INT`` reached
+        only this process), and a worker that has seen it starts nothing of what it had queued; the socketcan
+        batch's box is killed (it runs in its own session, on a thread of this process).
+        """
+        for (_, transport), f in self._futures.items():
+            if transport != socketcan_runs.TRANSPORT:  # the batch's thread sets its own (box killed below)
+                f.cancel()  # only what no worker has taken: the rest stops at once in the worker (_run_one)
+        self._queue.clear()
+        if self._pool is not None:
+            for proc in list((self._pool._processes or {}).values()):  # noqa: SLF001 - no public list
+                with contextlib.suppress(OSError):
+                    os.kill(proc.pid, signum)
+        if self._socketcan_thread is not None:
+            from pipebot.hil.vcan import box
+
+            box.stop_all()

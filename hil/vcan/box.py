@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
+from pipebot.common.child_process import die_with_parent, watch_group
 from pipebot.common.errors import UserError
 
 UML_MODULES = Path("/usr/lib/uml/modules")
@@ -267,6 +268,7 @@ def run_in_box(argv: list[str], channels: tuple[str, ...] = ("vcan0",), cwd: Pat
     BoxResult
         The command's exit status (124: timed out; 125: the box failed), boot and wall times.
     """
+    stops_seen = _STOPS[0]
     tools = find_tools()
     cwd = Path(cwd or os.getcwd()).resolve()
     env = dict(os.environ if env is None else env)
@@ -290,8 +292,15 @@ def run_in_box(argv: list[str], channels: tuple[str, ...] = ("vcan0",), cwd: Pat
         cmdline = [str(tools.kernel), f"mem={mem}", "rootfstype=hostfs", "rootflags=/", "rw", f"init={init}",
                    "quiet", "initcall_blacklist=raid6_select_algo", "con=null", "con0=fd:0,fd:1", "con1=null,fd:2"]
         t0 = time.monotonic()
+        # the kernel dies with this process (thread), even one killed by SIGKILL, and a watcher kills the host
+        # processes it made (its helpers have no death signal) once this process is gone (common/child_process.py)
         proc = subprocess.Popen(cmdline, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                env=host_env, start_new_session=True, cwd=tmp)
+                                env=host_env, start_new_session=True, cwd=tmp, preexec_fn=die_with_parent())
+        watcher = watch_group(proc.pid)
+        with _LIVE_LOCK:
+            _LIVE.add(proc)
+            if _STOPS[0] != stops_seen:  # stop_all() came while this box was being set up
+                os.killpg(proc.pid, signal.SIGKILL)
         started = threading.Event()
         relays = [_Relay(proc.stdout, out, token, started), _Relay(proc.stderr, err, token, None)]
         for r in relays:
@@ -311,6 +320,14 @@ def run_in_box(argv: list[str], channels: tuple[str, ...] = ("vcan0",), cwd: Pat
         finally:
             if proc.poll() is None:
                 _kill_group(proc)
+            with _LIVE_LOCK:
+                _LIVE.discard(proc)
+            if watcher is not None:  # it ends once the group is gone (at most WATCH_PERIOD_S)
+                try:
+                    watcher.wait(timeout=5.0)
+                except subprocess.TimeoutExpired:
+                    watcher.kill()
+                    watcher.wait(timeout=5.0)
             for r in relays:
                 r.join(timeout=5.0)
         wall = time.monotonic() - t0
@@ -336,6 +353,25 @@ def _isatty(stream: BinaryIO) -> bool:
         return os.isatty(stream.fileno())
     except (AttributeError, OSError, ValueError):
         return False
+
+
+_LIVE: set[subprocess.Popen] = set()
+_LIVE_LOCK = threading.Lock()
+_STOPS = [0]  # how many times stop_all() was called: a box set up meanwhile is killed as it starts
+
+
+def stop_all() -> int:
+    """Kill every box this process is running (a stop signal in the main thread while a box runs on another);
+    the thread that waits for each box sees it end and returns. The number of boxes killed."""
+    with _LIVE_LOCK:
+        _STOPS[0] += 1
+        live = [p for p in _LIVE if p.poll() is None]
+    for proc in live:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    return len(live)
 
 
 def _kill_group(proc: subprocess.Popen) -> None:

@@ -8,6 +8,7 @@ its output streamed and its exit status returned. docs/ci.md.
 from __future__ import annotations
 
 import argparse
+import math
 import subprocess
 import sys
 
@@ -44,8 +45,8 @@ def run(args: argparse.Namespace) -> int:
     for ch in channels:
         if not ch or len(ch) > 15 or not all(c.isalnum() or c in "_-." for c in ch):
             raise UserError(f"--channel {ch!r}: not an interface name (up to 15 letters, digits, _ - .)")
-    if args.timeout <= 0:
-        raise UserError(f"--timeout {args.timeout:g}: must be positive")
+    if not math.isfinite(args.timeout) or args.timeout <= 0:  # nan compares False with everything
+        raise UserError(f"--timeout {args.timeout:g}: must be positive and finite (seconds, for example 600)")
     command = args.argv[1:] if args.argv[:1] == ["--"] else args.argv
     here = native.probe(channels)
     if args.status:
@@ -74,8 +75,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_here(command: list[str], timeout_s: float) -> int:
+    from pipebot.common.child_process import die_with_parent
+
     try:
-        proc = subprocess.Popen(command)
+        proc = subprocess.Popen(command, preexec_fn=die_with_parent())  # it never outlives pipebot
     except OSError as exc:
         raise UserError(f"cannot run {command[0]}: {exc.strerror or exc}") from None
     try:
@@ -88,6 +91,7 @@ def _run_here(command: list[str], timeout_s: float) -> int:
     except KeyboardInterrupt:
         proc.kill()
         proc.wait()
+        print(f"pipebot vcan: interrupted; {command[0]} stopped", file=sys.stderr)
         return 130
 
 

@@ -16,18 +16,30 @@
  * firmware application (pb_app.h) over the link until SIGTERM or SIGINT,
  * and exits 0.
  *
+ * Started by the harness (the environment names its pid in
+ * PIPEBOT_PARENT_PID), on Linux it dies with the harness: the kernel sends it
+ * SIGKILL when the harness ends, even by SIGKILL (PR_SET_PDEATHSIG), and it
+ * exits at once (status 3) if the harness was already gone when it asked.
+ * Started by hand (no PIPEBOT_PARENT_PID) it lives on its own.
+ *
  * Exit status: 0 stopped by a signal; 1 the serial link could not be
  * opened, or a link failed (one line on stderr; the socketcand server
  * closing the connection is such a failure: there is no reconnection);
  * 2 a bad argument, or a CAN link that could not be opened (one line on
- * stderr).
+ * stderr); 3 the harness named in PIPEBOT_PARENT_PID was gone at start.
  */
 #include <errno.h>
 #include <signal.h>
 #include <stdbool.h>
 #include <stddef.h>
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
+
+#ifdef __linux__
+#include <sys/prctl.h>
+#include <unistd.h>
+#endif
 
 #include "pb_app.h"
 #include "pb_design.h"
@@ -60,6 +72,37 @@ static int install_handlers(void)
     }
     sa.sa_handler = SIG_IGN;
     return sigaction(SIGPIPE, &sa, NULL);
+}
+
+/* The exit status when the harness that started this program is already gone. */
+#define EXIT_PARENT_GONE 3
+
+/*
+ * Tie this program's life to the harness named in PIPEBOT_PARENT_PID (a
+ * decimal pid; absent: started by hand, nothing to do). Linux only: the
+ * kernel sends SIGKILL when the parent ends (nothing here needs saving: the
+ * kernel closes the pty or socket). Returns false when the parent is already
+ * gone (it died before the prctl, so no signal would come): getppid() is then
+ * no longer the pid given. No arithmetic beyond strtol's range check.
+ */
+static bool tie_to_parent(void)
+{
+#ifdef __linux__
+    const char *given = getenv("PIPEBOT_PARENT_PID");
+    if (given == NULL || given[0] == '\0') {
+        return true;
+    }
+    char *end = NULL;
+    errno = 0;
+    const long want = strtol(given, &end, 10);
+    if (errno != 0 || end == NULL || *end != '\0' || want <= 0) {
+        return true; /* not a pid: as if started by hand */
+    }
+    (void)prctl(PR_SET_PDEATHSIG, (unsigned long)SIGKILL, 0UL, 0UL, 0UL);
+    return (long)getppid() == want;
+#else
+    return true;
+#endif
 }
 
 static int bad_argument(const char *what, const char *arg)
@@ -148,6 +191,11 @@ int main(int argc, char **argv)
 
     if (rc != 0) {
         return (rc < 0) ? 0 : rc;
+    }
+    /* cppcheck-suppress knownConditionTrueFalse ; always true off Linux, where there is no PR_SET_PDEATHSIG */
+    if (!tie_to_parent()) {
+        (void)fprintf(stderr, "pipebot-fw: the harness that started it (PIPEBOT_PARENT_PID) is gone\n");
+        return EXIT_PARENT_GONE;
     }
     if (install_handlers() != 0) {
         (void)fprintf(stderr, "pipebot-fw: cannot install signal handlers: %s\n", strerror(errno));

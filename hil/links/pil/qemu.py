@@ -30,6 +30,7 @@ import time
 from pathlib import Path
 from typing import IO
 
+from pipebot.common.child_process import die_with_parent
 from pipebot.common.errors import UserError
 from pipebot.hil.contract.run_errors import LinkError
 from pipebot.hil.links.firmware_proc import terminate
@@ -165,8 +166,9 @@ class QemuFirmware:
         for _ in range(PORT_ATTEMPTS):
             tcp_port = _free_port()
             self._stderr = tempfile.TemporaryFile()
+            # QEMU dies with this process, even one killed by SIGKILL (common/child_process.py)
             self.proc = popen_on_cpu(self.command(tcp_port), self.cpu, stdin=subprocess.DEVNULL,
-                                      stdout=subprocess.DEVNULL, stderr=self._stderr)
+                                      stdout=subprocess.DEVNULL, stderr=self._stderr, preexec_fn=die_with_parent())
             deadline = time.monotonic() + self.start_timeout
             url = f"socket://127.0.0.1:{tcp_port}"
             while True:
