@@ -164,7 +164,12 @@ def test_the_c_derivative_is_the_documented_matrix_form(lib, paper_config, phi, 
     rel = p.flow_velocity_mps - v
     drag = 0.5 * p.water_density_kgpm3 * p.drag_coefficient * p.frontal_area_m2 * rel * abs(rel)
     expected = [v, (sum(tau) / p.wheel_radius_m + drag) / p.mass_kg, 0.7, m_y / p.Iyy_kgm2, -0.4, m_z / p.Izz_kgm2]
-    np.testing.assert_allclose(d, expected, rtol=1e-12, atol=1e-12)
+    # the moments are sums of terms up to ~4e3 rad/s^2 that cancel: their rounding is ~1e-12 absolute, so the
+    # absolute tolerance follows the terms' size (a wrong matrix form is off by far more)
+    scale = np.abs(points) @ np.abs(forces)
+    atol = 1e-12 * np.array([1.0, 1.0, 1.0, 1.0 + 1e-3 * scale[2] / p.Iyy_kgm2, 1.0, 1.0 + 1e-3 * scale[1] / p.Izz_kgm2])
+    err = np.abs(np.asarray(d) - expected)
+    assert np.all(err <= atol + 1e-12 * np.abs(expected)), (d, expected, err)
 
 
 def test_the_period_is_its_substeps(lib, paper_config):
@@ -351,7 +356,7 @@ def cli_rows(root: Path) -> bytes:
     run = subprocess.run([sys.executable, "-m", "pipebot.cli", "hil", "--transport", "sil", "--scenario", "paper-3",
                           "--design", str(root / "design.json"), "--build-dir", str(root), "-o", str(out),
                           "--plots", "none"], capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
-    # 1: a check failed, as it does for paper-3 by the paper's own claims (wheel 3's torque, docs/errata.md)
+    # 0 or 1 (a check failed); paper-3's own failing claim is a known deviation (wheel 3's torque, docs/errata.md E9)
     assert run.returncode in (0, 1) and not run.stderr, (run.returncode, run.stderr)
     return (out / "trajectories.csv").read_bytes()
 

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
+from pipebot.common.fileio import open_new
 from pipebot.hil.links.framing import FrameParser, encode_frame
 from pipebot.hil.contract.run_errors import LinkError
 from pipebot.hil.contract.port import Msg
@@ -167,7 +168,8 @@ class SerialLink:
         # hil/faults (serial_ber): bytes of each encoded frame -> the bytes actually written (bits flipped)
         self.tx_frame_hook: Callable[[bytes], bytes] | None = None
         self._t0 = time.monotonic()
-        self._log = open(frame_log, "w", buffering=1 << 16) if frame_log else None
+        # created new (common/fileio.py): a link placed at the name in the run folder is replaced, not written through
+        self._log = open_new(frame_log, "w", buffering=1 << 16) if frame_log else None
 
     def _note(self, direction: str, frame: bytes) -> None:
         if self._log:

@@ -30,14 +30,16 @@ from __future__ import annotations
 import array
 import csv
 import io
+import locale
 import time
 from datetime import datetime
 from pathlib import Path
-from typing import Sequence
+from typing import Sequence, TextIO
 
 import can
 import numpy as np
 
+from pipebot.common.fileio import cannot_write, open_new, writable_folder
 from pipebot.hil.results.frame_lines import FrameBlock, FrameLines
 from pipebot.hil.contract import interrupt
 
@@ -65,7 +67,7 @@ def read_numeric_columns(path: str | Path) -> dict[str, np.ndarray]:
 class _RunASCWriter(can.io.ASCWriter):
     """python-can's ASC writer, its header dated with the run's start instead of the moment it opened."""
 
-    def __init__(self, file: Path, start: datetime, channel: int = 1) -> None:
+    def __init__(self, file: Path | TextIO, start: datetime, channel: int = 1) -> None:
         self._start = start  # before super().__init__, which writes the header
         super().__init__(file, channel=channel)
 
@@ -106,8 +108,7 @@ class Recorder:
     """
 
     def __init__(self, folder: str | Path, channel: str = "vcan0", start_unix_s: float | None = None) -> None:
-        self.folder = Path(folder)
-        self.folder.mkdir(parents=True, exist_ok=True)
+        self.folder = writable_folder(Path(folder))  # a folder that cannot be written: one line (UserError)
         self.channel = channel
         # integer microseconds: start + t then prints (candump's %f) as exactly round(t * 1e6) after the start
         self._start_us = 1000 * round((time.time() if start_unix_s is None else start_unix_s) * 1e3)
@@ -115,11 +116,22 @@ class Recorder:
         self._pending: list[tuple[float, int, bytes, bool]] = []  # messages since the last row
         self._since_flush = 0
         self._closed = False
-        self._csv_file = open(self.folder / "trajectories.csv", "w", newline="")
+        # each file created new (common/fileio.py open_new): a link placed at its name is replaced, not written
+        # through; the CAN logs in the encoding python-can would open them with
+        enc = locale.getpreferredencoding(False)
+        files = []
+        try:
+            files.append(open_new(self.folder / "trajectories.csv", "w", newline=""))
+            files += [open_new(self.folder / name, "w", encoding=enc) for name in ("can.log", "can.asc")]
+        except OSError as exc:
+            for f in files:
+                f.close()
+            raise cannot_write(self.folder, exc) from None
+        self._csv_file, logs = files[0], files[1:]
         self._csv = csv.writer(self._csv_file)
         self._csv.writerow(COLUMNS)
-        self._writers = [can.io.CanutilsLogWriter(self.folder / "can.log", channel=self.channel),
-                         _RunASCWriter(self.folder / "can.asc", datetime.fromtimestamp(self.start_unix_s))]
+        self._writers = [can.io.CanutilsLogWriter(logs[0], channel=self.channel),
+                         _RunASCWriter(logs[1], datetime.fromtimestamp(self.start_unix_s))]
         # the ASC file's times count from its first event: make that the run's start, not the first frame
         self._writers[1].log_event("pipebot run start", self.start_unix_s)
         self._frame_lines = FrameLines(self.channel, self._writers[1].channel, self._writers[1].started)

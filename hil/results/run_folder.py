@@ -13,6 +13,8 @@ import re
 import time
 from pathlib import Path
 
+from pipebot.common.fileio import writable_folder
+
 MAX_SLUG_CHARS = 64
 """At most this many characters: with a time stamp and a transport the folder name stays far below 255 bytes."""
 
@@ -49,3 +51,16 @@ def safe_slug(name: str, max_chars: int = MAX_SLUG_CHARS) -> str:
 def default_run_folder(name: str, transport: str, root: str | Path = "runs") -> Path:
     """``root/<YYYYmmdd-HHMMSS>-<safe name>-<transport>``: where ``pipebot hil`` writes a run without ``-o``."""
     return Path(root) / f"{time.strftime('%Y%m%d-%H%M%S')}-{safe_slug(name)}-{safe_slug(transport)}"
+
+
+def make_run_folder(folder: str | Path, what: str = "the run folder", flag: str = "-o") -> Path:
+    """``folder`` made (with its parents) and proved writable, before a run or a table starts.
+
+    Raises
+    ------
+    UserError
+        ``cannot write the run folder X: Read-only file system; choose another with -o``: one line and exit 2,
+        as ``design``, ``generate`` and ``build`` say it, not a traceback and exit 1 (which CI reads as a
+        failed check).
+    """
+    return writable_folder(Path(folder), what, flag)

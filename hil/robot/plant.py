@@ -104,15 +104,19 @@ class Plant:
         (``designer.model.rk4_substep``): the same operations, the same bits.
         None (default): the C when it builds, unless ``PIPEBOT_PLANT=python``;
         True: the C or ``RuntimeError`` saying why not; False: Python.
+    build_dir : path, optional
+        Where the C is compiled and cached (``build_dir/plant/``: the run's build folder); None:
+        a folder of this process's own (``plant_c.private_build_dir``), never the working folder.
     """
 
     def __init__(self, params: RobotParams, state: ArrayLike | None = None, substeps: int = 10,
-                 compiled: bool | None = None) -> None:
+                 compiled: bool | None = None, build_dir: str | os.PathLike | None = None) -> None:
         self.substeps = substeps
+        self._build_dir = build_dir
         self._y = np.zeros(6) if state is None else _vector(state, 6, "state")
         self._u = (0.0, 0.0, 0.0)
         self._t = 0.0
-        self._period = _c_period(compiled)
+        self._period = _c_period(compiled, build_dir)
         # The state lives in one float64 buffer that the C updates in place; the
         # ctypes arguments are made once, so a period is one unchecked ctypes call.
         self._yp = self._y.ctypes.data_as(_DOUBLE_P)
@@ -125,7 +129,8 @@ class Plant:
 
     def __reduce__(self) -> tuple:
         # ctypes pointers do not pickle: rebuild them (a Plant may go to a worker process).
-        return (_restore, (self._params, self._y.copy(), self._substeps, self._period is not None, self._u, self._t))
+        return (_restore, (self._params, self._y.copy(), self._substeps, self._period is not None, self._u, self._t,
+                           self._build_dir))
 
     @property
     def substeps(self) -> int:
@@ -250,13 +255,13 @@ class Plant:
 
 
 def _restore(params: RobotParams, y: np.ndarray, substeps: int, compiled: bool,
-             u: tuple[float, float, float], t: float) -> Plant:
-    plant = Plant(params, y, substeps, compiled=compiled or None)
+             u: tuple[float, float, float], t: float, build_dir: str | os.PathLike | None = None) -> Plant:
+    plant = Plant(params, y, substeps, compiled=compiled or None, build_dir=build_dir)
     plant._u, plant._t = u, t
     return plant
 
 
-def _c_period(compiled: bool | None) -> Any:
+def _c_period(compiled: bool | None, build_dir: str | os.PathLike | None = None) -> Any:
     """The C period function, or None for the Python sub-step (see Plant's ``compiled``)."""
     if compiled is None:
         choice = os.environ.get(PLANT_BACKEND_ENV, "").strip().lower()
@@ -267,9 +272,9 @@ def _c_period(compiled: bool | None) -> Any:
         compiled = True if choice == "c" else None
     if compiled is False:
         return None
-    lib = plant_c.compiled_plant()
+    lib = plant_c.compiled_plant(build_dir)
     if lib is None and compiled:
-        raise RuntimeError(f"the compiled plant is not available: {plant_c.why_no_compiled_plant()}")
+        raise RuntimeError(f"the compiled plant is not available: {plant_c.why_no_compiled_plant(build_dir)}")
     return None if lib is None else lib.period_unchecked
 
 

@@ -20,9 +20,17 @@ and in the status file):
 - ``compiled_plant(build_dir)``: the compiled library loaded with ctypes
   (cached by source hash under ``build_dir/plant/``), or None when it cannot
   be built (``why_no_compiled_plant`` says why).
+
+Where the library lives: only in a folder the caller names (a run's ``--build-dir``, the
+plug-in's ``--pipebot-out``/build), or, when none is named (``build_dir=None``), in a folder of
+this process's own (``mkdtemp``, mode 0700, removed at exit). Never a default folder under the
+working directory: a library loaded with ctypes runs its constructors, so one planted in a
+folder the user did not name would run its code (issue 17). A library there that lacks the
+plant's functions is a one-line :class:`~pipebot.common.errors.UserError`, not an AttributeError.
 """
 from __future__ import annotations
 
+import atexit
 import ctypes
 import hashlib
 import os
@@ -37,7 +45,7 @@ import numpy as np
 
 from pipebot.designer.model import STATE_NAMES, ModelConstants, RobotParams, _derivatives, rk4_substep
 from pipebot.hil.robot.model_trace import TRACE_MATH, Trace, c_function
-from pipebot.common.paths import DEFAULT_BUILD_DIR
+from pipebot.common.errors import UserError
 
 PLANT_PARAMS: tuple[str, ...] = ModelConstants._fields
 
@@ -179,6 +187,38 @@ class PlantBuildError(RuntimeError):
     """The C plant could not be compiled or loaded (the message says why)."""
 
 
+class PlantLibraryError(UserError):
+    """A ``libpb_plant.so`` in the named folder is not the plant pipebot builds (its functions are missing)."""
+
+
+_FUNCTIONS = ("pb_plant_derivatives", "pb_plant_substep", "pb_plant_period")
+_private: dict[int, Path] = {}
+_private_lock = threading.Lock()
+
+
+def private_build_dir() -> Path:
+    """This process's own folder for the library when the caller names none (made once, 0700, removed at exit).
+
+    Per process id: a forked worker makes its own (its parent removes the parent's at exit).
+    """
+    pid = os.getpid()
+    with _private_lock:
+        if pid not in _private:
+            folder = Path(tempfile.mkdtemp(prefix="pipebot-plant-"))
+            _private[pid] = folder
+            atexit.register(_remove_private, pid, folder)
+        return _private[pid]
+
+
+def _remove_private(pid: int, folder: Path) -> None:
+    if os.getpid() == pid:  # not from a forked child that inherited the handler
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _folder(build_dir: str | Path | None) -> Path:
+    return private_build_dir() if build_dir is None else Path(build_dir)
+
+
 _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 
 
@@ -200,13 +240,14 @@ class CompiledPlant:
     period_unchecked: ctypes._CFuncPtr
 
 
-def build_plant(build_dir: str | Path = DEFAULT_BUILD_DIR, cc: str = "gcc") -> CompiledPlant:
+def build_plant(build_dir: str | Path | None = None, cc: str = "gcc") -> CompiledPlant:
     """Generate, compile (if not cached) and load the C plant.
 
     Parameters
     ----------
-    build_dir : path
-        The library goes to ``build_dir/plant/<source_hash>/libpb_plant.so``.
+    build_dir : path, optional
+        The library goes to ``build_dir/plant/<source_hash>/libpb_plant.so``; None: under
+        :func:`private_build_dir` (never a folder the caller did not name).
     cc : str
         The C compiler (gcc or one that takes its flags).
 
@@ -218,8 +259,10 @@ def build_plant(build_dir: str | Path = DEFAULT_BUILD_DIR, cc: str = "gcc") -> C
     ------
     PlantBuildError
         No compiler, a failed or timed-out compile, or an unloadable library.
+    PlantLibraryError
+        The library found there lacks the plant's functions (not one pipebot built).
     """
-    folder = Path(build_dir) / "plant" / source_hash(cc)
+    folder = _folder(build_dir) / "plant" / source_hash(cc)
     lib_path = folder / _LIBRARY
     if not lib_path.is_file():
         if shutil.which(cc) is None:
@@ -242,6 +285,10 @@ def build_plant(build_dir: str | Path = DEFAULT_BUILD_DIR, cc: str = "gcc") -> C
         lib = ctypes.CDLL(str(lib_path.resolve()))
     except OSError as exc:
         raise PlantBuildError(f"loading {lib_path} failed: {exc}") from None
+    missing = [name for name in _FUNCTIONS if not hasattr(lib, name)]
+    if missing:
+        raise PlantLibraryError(f"{lib_path} is not the plant library pipebot builds (no {', '.join(missing)}): "
+                                f"delete {folder}/ or choose another build folder")
     d, s, p = lib.pb_plant_derivatives, lib.pb_plant_substep, lib.pb_plant_period
     d.argtypes = [_DOUBLE_P, _DOUBLE_P, _DOUBLE_P, _DOUBLE_P]
     s.argtypes = [_DOUBLE_P, _DOUBLE_P, _DOUBLE_P, ctypes.c_double]
@@ -252,29 +299,40 @@ def build_plant(build_dir: str | Path = DEFAULT_BUILD_DIR, cc: str = "gcc") -> C
     return CompiledPlant(lib_path, lib, d, s, p, raw)
 
 
-_cache: dict[tuple[str, str], CompiledPlant | str] = {}
+_cache: dict[tuple[str, str], CompiledPlant | str | PlantLibraryError] = {}
 _lock = threading.Lock()
 
 
-def compiled_plant(build_dir: str | Path = DEFAULT_BUILD_DIR, cc: str = "gcc") -> CompiledPlant | None:
+def compiled_plant(build_dir: str | Path | None = None, cc: str = "gcc") -> CompiledPlant | None:
     """:func:`build_plant`, once per process and folder; None when it cannot be built.
 
-    The reason for a None is :func:`why_no_compiled_plant` (same arguments).
+    The reason for a None is :func:`why_no_compiled_plant` (same arguments). ``build_dir`` None:
+    this process's own folder (:func:`private_build_dir`).
+
+    Raises
+    ------
+    PlantLibraryError
+        A library in ``build_dir`` that is not the plant's (every call says so again).
     """
-    key = (str(Path(build_dir).resolve()), cc)
+    folder = _folder(build_dir)
+    key = (str(folder.resolve()), cc)
     with _lock:
         if key not in _cache:
             try:
-                _cache[key] = build_plant(build_dir, cc)
+                _cache[key] = build_plant(folder, cc)
             except PlantBuildError as exc:
                 _cache[key] = str(exc)
+            except PlantLibraryError as exc:
+                _cache[key] = exc
         got = _cache[key]
+    if isinstance(got, PlantLibraryError):
+        raise PlantLibraryError(str(got))
     return got if isinstance(got, CompiledPlant) else None
 
 
-def why_no_compiled_plant(build_dir: str | Path = DEFAULT_BUILD_DIR, cc: str = "gcc") -> str | None:
+def why_no_compiled_plant(build_dir: str | Path | None = None, cc: str = "gcc") -> str | None:
     """Why :func:`compiled_plant` returned None for these arguments (None if it did not)."""
-    got = _cache.get((str(Path(build_dir).resolve()), cc))
+    got = _cache.get((str(_folder(build_dir).resolve()), cc))
     return got if isinstance(got, str) else None
 
 

@@ -6,6 +6,8 @@ runs, so a difference between them is the firmware's.
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from pipebot.designer import controller
@@ -15,11 +17,15 @@ from pipebot.hil.results.recorder import NUMERIC_COLUMNS
 from pipebot.hil.robot.scenario import Scenario
 
 
-def run(sc: Scenario, design: Design, substeps: int = HIL_SUBSTEPS) -> dict[str, np.ndarray]:
-    """The trajectory as arrays named like trajectories.csv's columns (the runners' sub-steps by default)."""
+def run(sc: Scenario, design: Design, substeps: int = HIL_SUBSTEPS, build_dir: str | Path | None = None,
+        ) -> dict[str, np.ndarray]:
+    """The trajectory as arrays named like trajectories.csv's columns (the runners' sub-steps by default).
+
+    ``build_dir``: where the compiled plant is cached (None: a folder of this process's own).
+    """
     ts = design.pid.ts
     limit = design.doc["pid"]["torque_limit_Nm"]
-    plant = Plant(sc.params(design.params), sc.initial_state(), substeps)
+    plant = Plant(sc.params(design.params), sc.initial_state(), substeps, build_dir=build_dir)
     state = controller.FloatControllerState()
     rows = []
     for k in range(sc.periods(ts)):

@@ -7,26 +7,21 @@ first use, so a session over sil never waits for the ARM toolchain.
 """
 from __future__ import annotations
 
-import shutil
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from pipebot.designer.firmware_build import CORTEX_M_TARGETS, Artifacts, build_firmware
-
-PIL_TOOLS = (("qemu-system-arm", "qemu-system-arm"), ("arm-none-eabi-gcc", "gcc-arm-none-eabi"))
-
+from pipebot.hil.contract import transports
 
 def pil_missing() -> str | None:
-    """Why pil cannot run here (a tool not on PATH, and the apt package that has it), or None.
+    """Why pil cannot run here (the tools not on PATH, and the apt line that installs them), or None.
 
-    The same tools as ``pipebot reproduce`` asks for (hil/runners/paper_build.py ``pil_missing``), without
-    importing the reproduction's machinery into a test session.
+    The one test of ``pipebot reproduce`` and ``pipebot faults`` too (hil/contract/transports.py
+    ``pil_missing``), which imports nothing more into a test session.
     """
-    for tool, package in PIL_TOOLS:
-        if shutil.which(tool) is None:
-            return f"pil needs {tool}, which is not installed (apt-get install --no-install-recommends {package})"
-    return None
+    why = transports.pil_missing()
+    return None if why is None else f"pil cannot run here: {why}"
 
 
 @dataclass

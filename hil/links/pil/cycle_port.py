@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from pipebot.common.fileio import open_new
 from pipebot.hil.links.framing import FrameParser, encode_frame
 from pipebot.hil.links.pil.frames import CycleCollector, FirmwareFault, torque_decoder
 from pipebot.hil.links.serial_link import read_available, write_all
@@ -46,7 +47,7 @@ class CyclePort:
         tid, step_of = torque_decoder(wire)
         self.collector = CycleCollector(tid, step_of)
         self._t0 = time.monotonic()
-        self._log = open(frame_log, "w", buffering=1 << 16) if frame_log else None
+        self._log = open_new(frame_log, "w", buffering=1 << 16) if frame_log else None  # never through a link
 
     # -- the tap
     def _tap(self, data: bytes) -> None:
