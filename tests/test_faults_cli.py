@@ -22,12 +22,15 @@ def test_pipebot_faults_over_sil_exits_0_with_every_fault_in_its_table(tmp_path)
     assert r.returncode == 0, r.stdout + r.stderr
     lines = r.stdout.splitlines()
     head = next(i for i, line in enumerate(lines) if line.startswith("fault "))
-    assert lines[head].split()[:2] == ["fault", "expected"] and "corrupt accepted" in lines[head]
-    rows = {line.split()[0]: line for line in lines[head + 2:] if line and not line.startswith("report:")}
+    assert lines[head].split()[:3] == ["fault", "safe", "after"] and "corrupt" in lines[head]
+    end = lines.index("", head)
+    rows = {line.split()[0]: line for line in lines[head + 2:end]}
     assert set(fault_scenarios()) <= set(rows)
     assert all(" ok" in rows[n] for n in fault_scenarios())
     assert "2 IMU_TIMEOUT" in rows["imu-loss"] and "2 WHEELS_TIMEOUT" in rows["wheels-loss"]
-    assert "ok (model)" in rows["serial-ber-1e-3"]  # the serial link's own fault, run as its model on sil
+    assert " ok* " in rows["serial-ber-1e-3"]  # the serial link's own fault, run as its model on sil
+    # the table, its key and the notes (tests/test_report_looks.py); the last line names the folder, however long
+    assert max(len(line) for line in lines[head:] if not line.startswith("report: ")) <= 100
     md = (tmp_path / "f" / "faults.md").read_text()
     assert md.startswith("# Faults") and "| imu-loss |" in md
     table = json.loads((tmp_path / "f" / "faults.json").read_text())

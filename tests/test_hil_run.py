@@ -140,7 +140,7 @@ def test_the_firmware_sends_what_the_link_budget_counts(art, paper_design):
             name = wire.by_id[can_id].name
             seen[name] = seen.get(name, 0) + 1
     rates = link_budget.per_step(wire)
-    for name in ("TORQUE", "COUNTERS", "REJECTS"):
+    for name in ("TORQUE", "COUNTERS", "REJECTS", "SEQUENCE", "GUARDS"):
         assert seen[name] == round(1000 * rates[name]), name
     assert seen["STATUS"] - round(1000 * rates["STATUS"]) in (0, 1)  # +1: the INIT -> RUN change
 

@@ -44,7 +44,8 @@ def hil_run(faults_dir, tmp_path_factory) -> Path:
     code, out, err = quiet("hil", "--scenario", "paper-3", "--transport", "sil", "-o", str(run),
                            "--design", str(faults_dir / "build" / "design.json"),
                            "--build-dir", str(faults_dir / "build"))
-    assert code == 1 and err == "", err  # paper-3's "torques converge within 0.02 s" does not hold
+    # 0: paper-3's "torques converge within 0.02 s" does not hold, a known deviation (docs/errata.md E9)
+    assert code == 0 and err == "", err
     assert f"results in {run}/ (report.html)" in out
     return run
 
@@ -52,10 +53,12 @@ def hil_run(faults_dir, tmp_path_factory) -> Path:
 def test_faults_writes_a_report_with_its_verdicts_and_runs(faults_dir):
     t = json.loads((faults_dir / "faults.json").read_text())
     facts = assert_renders(faults_dir / REPORT, images=0)  # fault runs draw no figure
-    faults = table(facts, "fault")
-    assert faults["head"][:3] == ["fault", "expected", "periods to safe"] and faults["head"][-2:] == ["sil", "torques"]
+    faults = table(facts, "fault")  # the verdicts, then what was measured (one table was wider than the page)
+    assert faults["head"] == ["fault", "expected", "sil", "torques"]
     assert [r[0] for r in faults["rows"]] == ["imu-loss"]
     assert faults["rows"][0][-2:] == ["ok", "-"]  # one transport: no pair to compare torques
+    measured = next(x for x in facts["tables"] if x["head"][:2] == ["fault", "periods to safe"])
+    assert measured["head"] == ["fault", *t["measured_columns"]] and measured["rows"][0][0] == "imu-loss"
     assert [r[0] for r in table(facts, "run")["rows"]] == t["runs"] == ["imu-loss-sil"]
     assert ["design hash", t["design_hash"]] in table(facts, "what")["rows"]
 
@@ -76,7 +79,8 @@ def test_hil_writes_a_report_with_checks_counters_budget_figure_and_design(hil_r
     assert facts["images"][0]["width"] > 1000  # fig4.png itself, not a thumbnail
     checks = table(facts, "check")
     assert [r[0] for r in checks["rows"]] == [c["name"] for c in m["checks"]]
-    assert [r[-1] for r in checks["rows"]] == ["PASS" if c["passed"] else "FAIL" for c in m["checks"]]
+    assert [r[-1].split(":")[0] for r in checks["rows"]] == [c["verdict"] for c in m["checks"]]
+    assert "KNOWN: known deviation: docs/errata.md E9" in [r[-1] for r in checks["rows"]][4]
     assert ["counters", "RX_OK", str(m["firmware_counters"]["RX_OK"])] in table(facts, "group")["rows"]
     design = table(facts, "what")["rows"]
     assert ["design hash", m["design_hash"]] in design and ["control rate [Hz]", "1000"] in design

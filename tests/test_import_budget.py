@@ -120,7 +120,7 @@ def test_hil_over_sil_imports_neither_python_control_nor_scipy_nor_matplotlib(tm
     there, in parallel with the run, never in the command's own process."""
     r = imported_by(tmp_path, "hil", "--scenario", "paper-3", "--transport", "sil", "-o", str(tmp_path / "run"),
                     "--design", str(built / "design.json"), "--build-dir", str(built / "build"))
-    # exit status 1: a check failed (paper-3's "torques converge within 0.02 s" does not hold); 2 would be an error
+    # exit status 0 (paper-3's "torques converge within 0.02 s" is a known deviation, docs/errata.md E9); 2 would be an error
     assert r["code"] in (0, 1) and (tmp_path / "run" / "fig4.png").stat().st_size > 10_000
     assert {"pipebot.hil.runners.lockstep", "pipebot.hil.links.sil_link", "numpy", "cantools"} <= set(r["modules"])
     # the parser reads the hub's options (hil/links/can_hub/hub_options.py, argparse only), never the hub itself

@@ -58,7 +58,7 @@ def test_the_figure_process_is_gone_after_the_block(arrays):
 
 def labels(axis) -> list[str]:
     """The legend's entries of a panel, as drawn."""
-    return [t.get_text() for t in axis.get_legend().get_texts()]
+    return [t.get_text().replace("\n", " ") for t in axis.get_legend().get_texts()]  # long entries wrap
 
 
 def checks_of(name: str):
@@ -76,7 +76,7 @@ def test_each_scenario_draws_its_own_checks_not_paper_3s_torque_claims(arrays):
     three = figure4([("paper-3", arrays)], arrays, "paper-3", checks_of("paper-3"))
     d = three.axes[3]
     assert labels(d) == ["tau1", "tau2", "tau3", "check: initial torque near 12 N*m (between 10.8..13.2 N*m)",
-                         "check: torques converge within 0.02 s (<= 0.02 s)",
+                         "check: torques converge within 0.02 s (<= 0.02 s), known deviation",
                          "check: +-30 N*mm (torques converge to zero; torque fluctuation within 30 N*mm)"]
     bands = sorted(tuple(round(y) for y in p.get_path().get_extents(p.get_transform()).transformed(
         d.transData.inverted()).intervaly) for p in d.patches)

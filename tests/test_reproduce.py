@@ -59,9 +59,11 @@ def test_verdicts_are_measured_not_typed(table):
     rows = {r["claim"]: r for r in t["rows"]}
     assert rows["gain matrix K (Section 5)"]["verdict"] == "holds"
     assert rows["paper-3: initial torque near 12 N*m"]["measured"]["sil"] == "11.06"
-    # the finding: wheel 3's torque is not inside the band by 0.02 s
+    # the finding: wheel 3's torque is not inside the band by 0.02 s, declared a known deviation (errata E9)
     late = rows["paper-3: torques converge within 0.02 s"]
-    assert late["verdict"] == "does not hold" and float(late["measured"]["sil"]) > 0.02
+    assert late["verdict"] == "known deviation" and float(late["measured"]["sil"]) > 0.02
+    assert late["known"].startswith("docs/errata.md E9") and late["verdicts"] == {"float model": "KNOWN", "sil": "KNOWN"}
+    assert not late["fails"] and t["failing"] == []
     assert all(r["verdict"] == "holds" for c, r in rows.items() if "stabilized" in c)
 
 
@@ -144,7 +146,7 @@ def test_reproduction_md_parses_as_one_table_with_every_cell_in_its_column(table
     assert head == ["claim", "paper", *t["columns"], "verdict"]
     assert all(len(row) == len(head) for row in body)
     assert [row[0] for row in body] == [r["claim"] for r in t["rows"]]
-    assert [row[-1] for row in body] == [r["verdict"] for r in t["rows"]]
+    assert [row[-1] for row in body] == [r["verdict"] + (f" ({r['known']})" if r["known"] else "") for r in t["rows"]]
     rows = {row[0]: row for row in body}
     assert rows["initial angles within +-25 deg are stabilized (Abstract)"][1] == "|phi0|, |psi0| up to 25 deg"
     # the parser would have lost that verdict: an unescaped pipe splits the row, the extra cells are dropped
@@ -170,10 +172,13 @@ def test_one_junit_file_has_a_suite_per_run_with_times_and_properties(table):
         assert all(c.get("time") is not None for c in cases)
         (run,) = [c for c in cases if c.get("name") == "run completes"]
         assert float(run.get("time")) == pytest.approx(metrics["wall_s"], abs=1e-3) == float(s.get("time"))
-        assert int(s.get("failures")) == sum(not c["passed"] for c in metrics["checks"]) == \
+        assert int(s.get("failures")) == sum(c["verdict"] in ("FAIL", "XPASS") for c in metrics["checks"]) == \
             sum(c.find("failure") is not None for c in cases)
     assert int(root.get("tests")) == sum(int(s.get("tests")) for s in suites)
-    assert int(root.get("failures")) == 1  # paper-3: the torques do not converge within 0.02 s
+    # paper-3: the torques do not converge within 0.02 s, a known deviation: skipped with its reason, as an xfail
+    assert int(root.get("failures")) == 0 and int(root.get("skipped")) == 1
+    (known,) = [c.find("skipped") for s in suites for c in s.findall("testcase") if c.find("skipped") is not None]
+    assert known.get("type") == "pytest.xfail" and known.get("message").startswith("known deviation: docs/errata.md E9")
 
 
 def test_a_harness_error_is_an_error_case_and_its_checks_are_skipped(table):

@@ -148,7 +148,7 @@ def test_pipebot_hil_over_socketcan_gives_the_torques_of_sil_bit_for_bit(fw, can
         if injector is not None:
             injector.join(timeout=30)
             watch.stop()
-    # pipebot hil: 0 when every check passes, 1 when one fails (paper-3's torque claim does: docs/errata.md)
+    # pipebot hil: 0 when no check fails the run, 1 when one does (paper-3's torque claim is known: docs/errata.md E9)
     assert proc.returncode == (0 if sil.passed else 1), proc.stdout + proc.stderr
     assert _torques(folder) == _torques(tmp_path / "sil") and len(_torques(folder)) == 2000
 

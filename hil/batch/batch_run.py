@@ -67,8 +67,8 @@ class BatchRun:
 
     @property
     def passed(self) -> bool:
-        """No error and every check passed (as ``RunResult.passed`` of a lockstep run)."""
-        return self.error is None and all(c.passed for c in self.checks)
+        """No error and no check fails the run: PASS or KNOWN (as ``RunResult.passed`` of a lockstep run)."""
+        return self.error is None and not any(c.fails for c in self.checks)
 
     @property
     def stayed_in_run(self) -> bool:

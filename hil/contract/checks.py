@@ -66,6 +66,14 @@ FAULT_METRICS: dict[str, str] = {
     "fault_rejects_bad_length": "firmware REJECTS.BAD_LENGTH, increase over the run",
     "fault_rejects_unknown_id": "firmware REJECTS.UNKNOWN_ID, increase over the run",
     "fault_duplicates_dropped": "firmware SEQUENCE.DUPLICATES, increase over the run (where the firmware has it)",
+    "fault_far_step_rejected": "firmware GUARDS.FAR_STEP (stamps rejected as too far ahead or behind), increase over "
+                               "the run (None where the firmware has no GUARDS)",
+    "fault_hostile_frames": "frames the hostile kinds made or changed (future_step, absurd_status, torque_beyond, "
+                            "foreign_hash)",
+    "fault_hostile_accepted": "hostile answers the harness acted on (a TORQUE applied, a STATUS taken as the "
+                              "firmware's state): 0 when it refused every one",
+    "fault_refused_answers": "answers the harness refused, all reasons (hil/contract/answers.py; metrics.json's "
+                             "refused_answers has them by reason)",
     "fault_torque_jump_Nm": "restart: largest |tau_i| change from the last answer before the kill to the "
                             "first after the restart",
     "fault_max_tilt_deg": "largest |phi| or |psi| from the fault's start on, deg",
@@ -115,10 +123,81 @@ class MetricOptions:
 
 @dataclass(frozen=True)
 class Check:
-    """One pass/fail criterion of a scenario: ``metric compare threshold``."""
+    """One pass/fail criterion of a scenario: ``metric compare threshold``.
+
+    ``known`` (the scenario's ``known = "docs/errata.md E9"``) declares that the check is known not to hold,
+    and why: its verdict is then :data:`KNOWN` while it fails and :data:`XPASS` once it holds (:func:`verdict`).
+    """
 
     name: str
     metric: str
     compare: str
     threshold: float | tuple[float, float]
     claim: str
+    known: str = ""
+
+
+# --- verdicts ---------------------------------------------------------------------------------------------------
+# One rule for `pipebot hil`, `reproduce`, `faults` and the pytest plug-in, as pytest's strict xfail: a check
+# declared known not to hold is reported with its reason and does not fail the run while it fails; once it
+# holds, the declaration is out of date, and that fails the run until `known` is removed (kept honest).
+PASS, FAIL, KNOWN, XPASS = "PASS", "FAIL", "KNOWN", "XPASS"
+"""A check's verdicts: it holds; it fails; it fails as declared (``known``); it holds although declared known."""
+VERDICTS: dict[str, str] = {
+    PASS: "the check holds",
+    FAIL: "the check does not hold",
+    KNOWN: "known deviation: the check does not hold, as its `known` declares (does not fail the run)",
+    XPASS: "unexpected pass: the check holds although declared known; remove `known` (fails the run)",
+}
+"""Every verdict with what it means (the words of the terminal summary, the report and docs/errata.md)."""
+FAILING: frozenset[str] = frozenset({FAIL, XPASS})
+"""The verdicts that fail a run (exit status 1, a JUnit ``<failure>``, a failed plug-in assertion)."""
+
+
+def verdict(held: bool, known: str = "") -> str:
+    """The verdict of a check whose comparison ``held`` (or not), declared ``known`` (a reason) or not.
+
+    Parameters
+    ----------
+    held : bool
+        The measured value met the threshold (a missing metric does not).
+    known : str
+        The check's ``known`` reason; empty: not declared.
+
+    Returns
+    -------
+    str
+        :data:`PASS`, :data:`FAIL`, :data:`KNOWN` or :data:`XPASS`.
+    """
+    if known:
+        return XPASS if held else KNOWN
+    return PASS if held else FAIL
+
+
+def fails(v: str) -> bool:
+    """Whether verdict ``v`` fails the run (:data:`FAILING`)."""
+    return v in FAILING
+
+
+def verdict_note(v: str, known: str = "") -> str:
+    """What to print beside a verdict: the known deviation's reason, or what to do about an unexpected pass."""
+    if v == KNOWN:
+        return f"known deviation: {known}"
+    if v == XPASS:
+        return f"unexpected pass, remove `known` ({known})"
+    return ""
+
+
+def verdict_counts(verdicts: list[str]) -> str:
+    """``6 pass, 1 known deviation (does not fail the run)``: how many of each verdict, in :data:`VERDICTS`'
+    order; the progress lines and summaries of ``pipebot hil``, ``reproduce`` and ``faults``."""
+    words = {PASS: "pass", FAIL: "fail", KNOWN: "known deviation (does not fail the run)",
+             XPASS: "unexpected pass (fails the run: remove `known`)"}
+    return ", ".join(f"{verdicts.count(v)} {w}" for v, w in words.items() if v in verdicts) or "no checks"
+
+
+def progress_text(verdicts: list[str]) -> str:
+    """``6/7 checks pass, 1 known deviation``: the progress line of a run in ``reproduce`` and ``faults``."""
+    extra = [f"{verdicts.count(v)} {w}" for v, w in ((KNOWN, "known deviation"), (XPASS, "unexpected pass"))
+             if v in verdicts]
+    return ", ".join([f"{verdicts.count(PASS)}/{len(verdicts)} checks pass", *extra])

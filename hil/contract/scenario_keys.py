@@ -94,6 +94,9 @@ KEY_DOCS: tuple[KeyDoc, ...] = (
     KeyDoc("checks[].threshold", "float, or [low, high] for between", "the metric's", "required", "finite; low <= high",
            "what the metric is compared with"),
     KeyDoc("checks[].claim", "string", "", '""', f"at most {MAX_TEXT_CHARS} characters", "the claim it stands for"),
+    KeyDoc("checks[].known", "string", "", "not declared", f"printable, 1 to {MAX_TEXT_CHARS} characters",
+           "known not to hold, and why (an errata entry: `docs/errata.md E9`): KNOWN while it fails, "
+           "XPASS (fails the run: remove it) once it holds"),
 )
 """Every key of a scenario outside ``[[faults]]`` and ``[actuators]`` (those: :data:`pipebot.hil.contract.fault_schema.KEY_DOCS`),
 in the order docs/config.md lists them; :func:`keys_in` gives the validator its key lists from here."""

@@ -43,6 +43,8 @@ A scenario is a TOML file (the built-in ones are ``hil/robot/scenarios/*.toml``;
     compare = "<"                     # <, <=, >, >=, or between ([low, high])
     threshold = 0.5
     claim = "Section 5: ... in less than 0.5 seconds"
+    known = "docs/errata.md E9"       # optional: known not to hold, and why (non-empty text, ideally an
+                                      # errata entry): KNOWN while it fails, XPASS (fails the run) once it holds
 
     [actuators]                       # optional: hil.contract.fault_schema
     hold_periods = 2                  # a missed answer: last command kept N periods, then zero
@@ -344,5 +346,17 @@ def _checks(value: Any) -> tuple[Check, ...]:
             threshold = (low, high)
         else:
             threshold = _v.number(f"{at}.threshold", th_raw)
-        out.append(Check(name, metric, compare, threshold, _v.text(f"{at}.claim", c.get("claim", ""), MAX_TEXT_CHARS)))
+        out.append(Check(name, metric, compare, threshold, _v.text(f"{at}.claim", c.get("claim", ""), MAX_TEXT_CHARS),
+                         _known(f"{at}.known", c)))
     return tuple(out)
+
+
+def _known(at: str, c: dict[str, Any]) -> str:
+    """``known``: why the check is known not to hold (non-empty printable text, ideally an errata entry)."""
+    if "known" not in c:
+        return ""
+    text = _v.text(at, c["known"], MAX_TEXT_CHARS, printable=True)
+    if not text.strip():
+        raise ScenarioError(f"{at}: give the reason the check is known not to hold (e.g. \"docs/errata.md E9\"), "
+                            "or remove the key")
+    return text.strip()

@@ -10,10 +10,51 @@ from __future__ import annotations
 import textwrap
 from typing import Any
 
+from pipebot.hil.contract.checks import FAIL, KNOWN, PASS, XPASS, verdict
+
 TABLE_WIDTH = 120
 """The widest line of the terminal table without ``--wide``."""
 # without --wide: the widest each column may be before its text wraps (claim, paper, measured, verdict)
 _CAPS = (36, 22, 42, 14)
+INSTRUCTION_NOTE = ("Instruction counts (pil, QEMU -icount): each step's count is exact within its run; between "
+                    "identical runs about one step in 2,000 counts one instruction more or less (QEMU's virtual "
+                    "clock, not the firmware: hil/links/pil/frames.py), so the minimum may read 225 or 226 from run "
+                    "to run; the median does not change.")
+"""The footnote wherever instruction counts are shown: what is exact in them and what is not."""
+INSTRUCTION_NOTE_SHORT = ("each step's count is exact within this run; between identical runs about one step in "
+                          "2,000 differs by one instruction (QEMU's clock), so min and max may differ by one")
+"""The same, in one terminal line (``pipebot hil --transport pil``)."""
+
+
+def cell_mark(row: dict[str, Any], column: str, symbols: bool = False) -> str:
+    """The mark after a measured value: `` ok``/`` NO`` (``symbols``: ✓/✗), `` known`` for a known deviation,
+    `` XPASS`` for an unexpected pass; "" where the column is not judged."""
+    p = row["passed"].get(column)
+    if p is None:
+        return ""
+    v = verdict(p, row.get("known") or "")
+    if symbols:
+        return {PASS: " ✓", FAIL: " ✗", KNOWN: " ✗ known", XPASS: " ✓ XPASS"}[v]
+    return {PASS: " ok", FAIL: " NO", KNOWN: " known", XPASS: " XPASS"}[v]
+
+
+def has_instructions(table: dict[str, Any]) -> bool:
+    """Whether the table has the instruction-count row (a pil column ran): :data:`INSTRUCTION_NOTE` goes under it."""
+    return any(r["claim"].startswith("instructions per control step") for r in table["rows"])
+
+
+def known_lines(table: dict[str, Any]) -> list[str]:
+    """One line per claim declared known: why, or that it now holds (an unexpected pass: remove ``known``)."""
+    out = []
+    for r in table["rows"]:
+        if not r.get("known"):
+            continue
+        if r.get("fails"):
+            out.append(f"unexpected pass: {r['claim']} holds although declared known ({r['known']}): remove "
+                       "`known` from its check (exit status 1)")
+        else:
+            out.append(f"known deviation: {r['claim']} ({r['known']}); it does not fail the exit status")
+    return out
 
 
 def table_lines(table: dict[str, Any], wide: bool = False) -> list[str]:
@@ -27,8 +68,7 @@ def table_lines(table: dict[str, Any], wide: bool = False) -> list[str]:
     cols = table["columns"]
 
     def cell(r: dict[str, Any], c: str) -> str:
-        p = r["passed"].get(c)
-        return r["measured"].get(c, "") + ("" if p is None else (" ok" if p else " NO"))
+        return r["measured"].get(c, "") + cell_mark(r, c)
 
     if wide:
         head = ["claim", "paper", *cols, "verdict"]
@@ -53,7 +93,8 @@ def table_lines(table: dict[str, Any], wide: bool = False) -> list[str]:
     firmware = ", ".join(cols[1:])
     extra = ([f"torques bit-identical over {firmware}: {', '.join(same)}"] if same else []) + \
             ([f"torques DIFFER over {firmware}: {', '.join(differ)}"] if differ else []) + \
-            [f"{where}: {err}" for where, err in table["errors"].items()] + list(table.get("notes", []))
+            [f"{where}: {err}" for where, err in table["errors"].items()] + list(table.get("notes", [])) + \
+        known_lines(table) + ([INSTRUCTION_NOTE] if has_instructions(table) else [])
     if wide:
         return lines + extra
     return lines + [ln for e in extra for ln in textwrap.wrap(e, TABLE_WIDTH, subsequent_indent="  ")]

@@ -14,6 +14,7 @@ from __future__ import annotations
 import base64
 import importlib.resources
 import json
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,11 +22,18 @@ from typing import Any
 import jinja2
 
 from pipebot.common.errors import UserError
-from pipebot.common.fileio import write_atomic
+from pipebot.common.fileio import read_regular, write_atomic
 from pipebot.common.paths import DEFAULT_DESIGN
+from pipebot.hil.contract.checks import FAIL, KNOWN, PASS, XPASS, fails, verdict_counts, verdict_note
+from pipebot.hil.results.claims_table import INSTRUCTION_NOTE, has_instructions
+from pipebot.hil.results.metrics import record_verdict
 
 REPORT = "report.html"
 SCREENSHOT = "report.png"
+MAX_FIGURE_BYTES = 32 << 20
+"""The largest PNG embedded (pipebot's are below 1 MiB): a bigger one is left out, saying so."""
+MAX_JSON_BYTES = 64 << 20
+"""The largest metrics.json, reproduction.json, faults.json or design.json read."""
 """A screenshot of the report (tests keep one beside it); never inlined into the report itself."""
 KINDS = {"reproduction.json": "reproduce", "faults.json": "faults", "metrics.json": "run"}
 """The file that makes a folder a pipebot folder, and which kind (looked for in this order)."""
@@ -131,7 +139,7 @@ def find_design(folder: Path, design_hash: str | None) -> dict[str, Any] | None:
     for d in (folder, folder.parent, folder.parent.parent):  # a run of hil (runs/X/), of reproduce (DIR/runs/X/)
         for path in (d / "design.json", d / "build" / "design.json", d / DEFAULT_DESIGN):
             try:
-                doc = json.loads(path.read_text())
+                doc = json.loads(read_regular(path, MAX_JSON_BYTES))
             except (OSError, ValueError):
                 continue
             if isinstance(doc, dict) and (design_hash is None or doc.get("design_hash") == design_hash):
@@ -141,7 +149,7 @@ def find_design(folder: Path, design_hash: str | None) -> dict[str, Any] | None:
 
 def _json(path: Path) -> dict[str, Any]:
     try:
-        doc = json.loads(path.read_text())
+        doc = json.loads(read_regular(path, MAX_JSON_BYTES))  # no link followed, no device read (common/fileio.py)
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise UserError(f"{path}: cannot read it as JSON ({exc})") from None
     if not isinstance(doc, dict):
@@ -165,24 +173,48 @@ def _mark(passed: bool | None, text: str = "") -> Cell:
     return Cell(text or ("PASS" if passed else "FAIL"), "pass" if passed else "fail")
 
 
+_VERDICT_CLASS = {PASS: "pass", FAIL: "fail", KNOWN: "known", XPASS: "fail"}
+"""A check verdict's cell colour: a known deviation is neither a pass nor a failure."""
+
+
+def _verdict_cell(v: str, text: str = "") -> Cell:
+    return Cell(text or v, _VERDICT_CLASS.get(v, "na"))
+
+
+def _seconds(v: Any) -> str:
+    """A wall time in seconds, to the millisecond (the clock says no more about a run)."""
+    return f"{v:.3f}" if isinstance(v, (int, float)) else _text(v)
+
+
 def _figures(paths: list[Path]) -> list[tuple[str, str]]:
-    return [(str(p.name if len(p.parts) < 2 else Path(p.parent.name) / p.name),
-             "data:image/png;base64," + base64.b64encode(p.read_bytes()).decode("ascii"))
-            for p in paths if p.name != SCREENSHOT]
+    shown = []
+    for p in paths:
+        if p.name == SCREENSHOT:
+            continue
+        try:  # a regular file only, never through a link (x.png -> /etc/passwd, -> /dev/zero): common/fileio.py
+            data = read_regular(p, MAX_FIGURE_BYTES)
+        except OSError as exc:
+            print(f"pipebot report: {p} not shown ({exc.strerror or exc})", file=sys.stderr)
+            continue
+        shown.append((str(p.name if len(p.parts) < 2 else Path(p.parent.name) / p.name),
+                      "data:image/png;base64," + base64.b64encode(data).decode("ascii")))
+    return shown
 
 
 def _run(folder: Path, m: dict[str, Any]) -> tuple[Cell, list[Section]]:
     judged = not m.get("error") and not m.get("realtime_not_valid")
     checks = Table("Checks", ["check", "claim", "needs", "measured", "result"])
-    for c in m.get("checks", []):
+    verdicts = [record_verdict(c) for c in m.get("checks", [])]
+    for c, v in zip(m.get("checks", []), verdicts):
+        note = verdict_note(v, c.get("known") or "")
         checks.add(c["name"], c["claim"], f"{c['metric']} {c['compare']} {_text(c['threshold'])}",
-                   _text(c["measured"]), _mark(c["passed"] if judged else None))
-    ok = judged and all(c["passed"] for c in m.get("checks", []))
+                   _text(c["measured"]), _verdict_cell(v, f"{v}: {note}" if note else v) if judged else _mark(None))
+    ok = judged and not any(fails(v) for v in verdicts)
     verdict = _mark(ok if judged else False,
-                    "every check passed" if ok else "a check failed" if judged else
+                    (f"checks: {verdict_counts(verdicts)}" if verdicts else "no checks") if judged else
                     f"not judged: {m.get('error') or m.get('realtime_not_valid')}")
     summary = Section("Run", lines=[f"{m.get('steps')} of {m.get('steps_planned')} steps in "
-                                    f"{_text(m.get('wall_s'))} s; firmware states "
+                                    f"{_seconds(m.get('wall_s'))} s; firmware states "
                                     f"{' -> '.join(m.get('firmware_states_seen') or []) or 'none reported'}"],
                       tables=[checks])
     if m.get("error"):
@@ -193,16 +225,23 @@ def _run(folder: Path, m: dict[str, Any]) -> tuple[Cell, list[Section]]:
     for group in ("firmware_counters", "firmware_rejects", "firmware_sequence"):
         for k, v in sorted((m.get(group) or {}).items()):
             counters.add(group.removeprefix("firmware_"), k, v)
+    for name, raw in sorted((m.get("firmware_other_messages") or {}).items()):  # a message a newer firmware adds
+        for k, v in sorted(raw.items()):
+            counters.add(name.lower(), k, v)
     if m.get("foreign_frames") is not None:  # on a shared bus: frames the harness saw that were no answer
         counters.add("harness", "foreign frames", m["foreign_frames"])
+    for why, n in sorted((m.get("refused_answers") or {}).items()):  # answers the design refused (contract/answers.py)
+        counters.add("harness refused", why, n)
     timing = Table("Timing", ["timing", "value"])
     for k, v in _flat(m.get("timing") or {}):
         timing.add(k, v)
     metrics = Table("Metrics", ["metric", "value"])
     for k, v in sorted((m.get("metrics") or {}).items()):
         metrics.add(k, v)
-    return verdict, [summary, figures, link, Section("Firmware", tables=[counters, timing]),
-                     Section("Metrics", tables=[metrics], folded=True)]
+    firmware = Section("Firmware", tables=[counters, timing])
+    if "instructions_per_step" in (m.get("timing") or {}):
+        firmware.notes.append(INSTRUCTION_NOTE)
+    return verdict, [summary, figures, link, firmware, Section("Metrics", tables=[metrics], folded=True)]
 
 
 def _flat(d: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
@@ -216,41 +255,57 @@ def _reproduce(folder: Path, t: dict[str, Any]) -> tuple[Cell, list[Section]]:
     cols = t["columns"]
     claims = Table("Claims", ["claim", "paper", *cols, "verdict"])
     for r in t["rows"]:
-        cells = [_mark(r["passed"].get(c), r["measured"].get(c, "")) if r["passed"].get(c) is not None
-                 else Cell(r["measured"].get(c, "")) for c in cols]
+        cells = []
+        for c in cols:
+            v = (r.get("verdicts") or {}).get(c) or _legacy_verdict(r, c)  # None: the column is not judged
+            cells.append(_verdict_cell(v, r["measured"].get(c, "")) if v else Cell(r["measured"].get(c, "")))
         v = r["verdict"]
-        claims.add(r["claim"], r["paper"], *cells,
-                   Cell(v, "pass" if v == "holds" else "na" if v == "not a claim" else "fail"))
+        cls = ("na" if v == "not a claim" else "fail" if r.get("fails", v != "holds") else
+               "known" if r.get("known") else "pass")
+        claims.add(r["claim"], r["paper"], *cells, Cell(v, cls))
     held = sum(r["verdict"] == "holds" for r in t["rows"])
+    known = sum(bool(r.get("known")) and not r.get("fails") for r in t["rows"])
     judged = sum(r["verdict"] != "not a claim" for r in t["rows"])
     lines = [f"{name}: torques {'bit-identical' if same else 'DIFFER'} over {', '.join(cols[1:])}"
              for name, same in t.get("bit_identical", {}).items()]
     lines += [f"{where}: {err}" for where, err in t.get("errors", {}).items()] + list(t.get("notes", []))
-    ins = Table("Instructions per control step (pil, QEMU -icount)", ["scenario", "core", "min", "median", "max",
-                                                                       "steps"])
-    for name, v in sorted((t.get("instructions_per_step") or {}).items()):
-        ins.add(name, v.get("core"), v.get("min"), v.get("median"), v.get("max"), v.get("steps"))
-    verdict = _mark(held == judged and not t.get("errors"), f"{held} of {judged} claims hold")
+    lines += [f"known deviation: {r['claim']} ({r['known']}): reported, it does not fail the exit status"
+              for r in t["rows"] if r.get("known") and not r.get("fails")]
+    if has_instructions(t):
+        lines.append(INSTRUCTION_NOTE)
+    failing = t.get("failing", [r["claim"] for r in t["rows"] if r["verdict"] not in ("holds", "not a claim")])
+    verdict = _mark(not failing and not t.get("errors"),
+                    f"{held} of {judged} claims hold" + (f", {known} known deviation" + "s" * (known > 1)
+                                                         if known else ""))
     return verdict, [Section("Claims", tables=[claims], notes=lines),
-                     Section("Figures", figures=_figures([p for p in [folder / "fig4.png"] if p.is_file()])),
-                     Section("Instruction counts", tables=[ins] if ins.rows else [],
-                             lines=[] if ins.rows else ["no pil run: no instruction counts"])]
+                     Section("Figures", figures=_figures([p for p in [folder / "fig4.png"] if p.is_file()]))]
+
+
+def _legacy_verdict(r: dict[str, Any], column: str) -> str | None:
+    """A column's verdict from a reproduction.json written before verdicts were (by ``passed``)."""
+    p = r["passed"].get(column)
+    return None if p is None else (PASS if p else FAIL)
 
 
 def _faults(folder: Path, t: dict[str, Any]) -> tuple[Cell, list[Section]]:
     ts = t["transports"]
     measured = t.get("measured_columns") or (sorted(t["rows"][0]["measured"]) if t["rows"] else [])
-    table = Table("Faults", ["fault", "expected", *measured, *ts, "torques"])
+    # two tables, the verdicts and what was measured: as one (14 columns) it was wider than a laptop's page
+    table = Table("Verdicts", ["fault", "expected", *ts, "torques"])
+    figures = Table(f"Measured ({ts[0] if ts else '-'} run; the others agree where the torques are bit-identical)",
+                    ["fault", *measured])
     for r in t["rows"]:
         same = r.get("bit_identical")
-        table.add(r["fault"], r["expected"], *(r["measured"].get(c, "") for c in measured),
+        table.add(r["fault"], r["expected"],
                   *(_mark(str(r["verdict"][x]).startswith("ok"), r["verdict"][x]) for x in ts),
                   _mark(None, "-") if same is None else _mark(same, "bit-identical" if same else "DIFFER"))
+        figures.add(r["fault"], *(r["measured"].get(c, "") for c in measured))
     lines = [f"{r['fault']} over {x} failed: {f}" for r in t["rows"] for x, fs in r.get("failed", {}).items()
-             for f in fs] + list(t.get("notes", []))
+             for f in fs] + [f"{r['fault']} over {x}: {k}" for r in t["rows"] for x, ks in r.get("known", {}).items()
+                             for k in ks] + list(t.get("notes", []))
     verdict = _mark(bool(t.get("all_hold")), "every fault verdict holds" if t.get("all_hold") else
                     "a fault verdict does not hold")
-    return verdict, [Section("Faults", tables=[table], notes=lines)]
+    return verdict, [Section("Faults", tables=[table, figures], notes=lines)]
 
 
 def _runs(folder: Path, names: list[str] | None) -> list[Section]:
@@ -260,26 +315,36 @@ def _runs(folder: Path, names: list[str] | None) -> list[Section]:
         names = sorted(p.parent.name for p in (folder / "runs").glob("*/metrics.json"))
     runs = [(n, _json(folder / "runs" / n / "metrics.json")) for n in names
             if (folder / "runs" / n / "metrics.json").is_file()]
-    table = Table("Runs", ["run", "steps", "wall [s]", "checks passed", "error"])
+    table = Table("Runs", ["run", "steps", "wall [s]", "checks", "error"])
     ins = Table("Instructions per control step (pil, QEMU -icount)", ["run", "core", "min", "median", "max", "steps"])
-    keys = sorted({f"{g.removeprefix('firmware_')}.{k}" for _, m in runs
-                   for g in ("firmware_counters", "firmware_rejects", "firmware_sequence") for k in (m.get(g) or {})})
-    counters = Table("Frame counters", ["run", *keys])
+    groups = ("counters", "rejects", "sequence")
+    counters = Table("Frame counters", ["run", *(f"{g} (non-zero)" for g in groups)])
+    names_of: dict[str, set[str]] = {g: set() for g in groups}
     budget = Table("Link budget", ["run", "budget"])
     for name, m in runs:
-        checks = m.get("checks", [])
-        passed = sum(bool(c["passed"]) for c in checks)
-        table.add(name, f"{m.get('steps')}/{m.get('steps_planned')}", m.get("wall_s"),
-                  _mark(passed == len(checks) and not m.get("error"), f"{passed}/{len(checks)}"),
+        verdicts = [record_verdict(c) for c in m.get("checks", [])]
+        table.add(name, f"{m.get('steps')}/{m.get('steps_planned')}", _seconds(m.get("wall_s")),
+                  _mark(not any(fails(v) for v in verdicts) and not m.get("error"), verdict_counts(verdicts)),
                   Cell(m["error"], "fail") if m.get("error") else "")
-        counters.add(name, *((m.get(f"firmware_{k.split('.')[0]}") or {}).get(k.split(".")[1]) for k in keys))
+        # one cell per group, its non-zero counters: a column per counter made the table wider than the page
+        cells = []
+        for g in groups:
+            values = m.get(f"firmware_{g}") or {}
+            names_of[g].update(values)
+            cells.append(", ".join(f"{k} {v}" for k, v in sorted(values.items()) if v) or "all 0")
+        counters.add(name, *cells)
         for line in m.get("link_budget") or []:
             budget.add(name, line)
         if (i := (m.get("timing") or {}).get("instructions_per_step")):
             ins.add(name, i.get("core"), i.get("min"), i.get("median"), i.get("max"), i.get("steps"))
     figures = _figures([p for n, _ in runs if (p := folder / "runs" / n / "fig4.png").is_file()])
-    return [Section("Runs", tables=[table, ins]), Section("Frame counters and link budget", tables=[counters, budget]),
-            *([Section("Figures of each run", figures=figures, folded=True)] if figures else [])]
+    frames = Section("Frame counters and link budget", tables=[counters, budget],
+                     notes=[f"{g}: {', '.join(sorted(n))}" for g, n in names_of.items() if n])
+    if frames.notes:
+        frames.notes.insert(0, "Each cell lists its group's counters that are not zero; the counters of each group:")
+    return [Section("Runs", tables=[table]),
+            *([Section("Instruction counts", tables=[ins], notes=[INSTRUCTION_NOTE])] if ins.rows else []),
+            frames, *([Section("Figures of each run", figures=figures, folded=True)] if figures else [])]
 
 
 def _design(d: dict[str, Any] | None, want: str | None) -> Section:

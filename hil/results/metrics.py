@@ -59,9 +59,9 @@ from typing import Any, Callable, Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
-from pipebot.hil.contract.checks import COMPARISONS, Check, MetricOptions
+from pipebot.hil.contract.checks import COMPARISONS, Check, MetricOptions, fails, verdict, verdict_note
 
-__all__ = ["CheckResult", "Trajectory", "compute", "evaluate"]
+__all__ = ["CheckResult", "Trajectory", "compute", "evaluate", "record_verdict"]
 
 
 @dataclass(frozen=True)
@@ -94,7 +94,12 @@ class Trajectory:
 
 @dataclass(frozen=True)
 class CheckResult:
-    """The outcome of a :class:`Check`; ``measured`` is ``None`` when the metric does not exist."""
+    """The outcome of a :class:`Check`; ``measured`` is ``None`` when the metric does not exist.
+
+    ``passed`` is the comparison: whether the measured value met the threshold. :attr:`verdict` is what the
+    run makes of it (hil/contract/checks.py's one rule): with the check declared ``known`` (its reason), a
+    failure is ``KNOWN`` and a pass ``XPASS``; :attr:`fails` says whether it fails the run.
+    """
 
     name: str
     claim: str
@@ -103,27 +108,51 @@ class CheckResult:
     measured: float | None
     threshold: float | tuple[float, float]
     passed: bool
+    known: str = ""
+
+    @property
+    def verdict(self) -> str:
+        """``PASS``, ``FAIL``, ``KNOWN`` or ``XPASS`` (:func:`pipebot.hil.contract.checks.verdict`)."""
+        return verdict(self.passed, self.known)
+
+    @property
+    def fails(self) -> bool:
+        """Whether this check fails the run: ``FAIL`` or ``XPASS``."""
+        return fails(self.verdict)
+
+    @property
+    def note(self) -> str:
+        """The known deviation's reason, or what to do about an unexpected pass; "" otherwise."""
+        return verdict_note(self.verdict, self.known)
 
     def as_dict(self) -> dict[str, Any]:
+        """As metrics.json holds it: the fields, and the ``verdict``."""
         d = asdict(self)
         d["threshold"] = list(self.threshold) if isinstance(self.threshold, tuple) else self.threshold
+        d["verdict"] = self.verdict
         return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "CheckResult":
-        """The inverse of :meth:`as_dict` (a check read back from metrics.json)."""
+        """The inverse of :meth:`as_dict` (a check read back from metrics.json; one written before ``known``
+        existed has none)."""
         t = d["threshold"]
         return cls(d["name"], d["claim"], d["metric"], d["compare"], d["measured"],
-                   tuple(t) if isinstance(t, list) else t, d["passed"])
+                   tuple(t) if isinstance(t, list) else t, d["passed"], d.get("known") or "")
+
+
+def record_verdict(d: dict[str, Any]) -> str:
+    """The verdict of a check as metrics.json holds it (a file written before verdicts existed: by ``passed``)."""
+    return d.get("verdict") or verdict(bool(d.get("passed")), d.get("known") or "")
 
 
 def evaluate(checks: Sequence[Check], metrics: dict[str, Any]) -> list[CheckResult]:
-    """Apply each check to the metrics; a missing (``None``) metric fails."""
+    """Apply each check to the metrics; a missing (``None``) metric fails (and so is ``KNOWN`` if declared)."""
     out = []
     for c in checks:
         value = metrics.get(c.metric)
         ok = value is not None and math.isfinite(value) and bool(COMPARISONS[c.compare](value, c.threshold))
-        out.append(CheckResult(c.name, c.claim, c.metric, c.compare, value, c.threshold, ok))
+        out.append(CheckResult(c.name, c.claim, c.metric, c.compare, value, c.threshold, ok, c.known))
     return out
 
 

@@ -7,12 +7,18 @@ the import (and the font cache) overlap the run instead of following it.
 """
 from __future__ import annotations
 
+import io
 import math
 import multiprocessing
+import os
 import signal
 import sys
+import textwrap
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Sequence
+
+from pipebot.common.child_process import worker_dies_with_parent
+from pipebot.common.fileio import write_atomic
 
 if TYPE_CHECKING:
     import numpy as np
@@ -30,13 +36,27 @@ STOP_TIMEOUT_S = 5.0
 _DPI = 110
 # Fixed margins instead of tight_layout(): tight_layout lays out every text once
 # more before the figure is drawn, a third of the drawing time, for the same picture.
-_MARGINS = {"left": 0.065, "right": 0.985, "bottom": 0.065, "top": 0.915, "wspace": 0.2, "hspace": 0.3}
+# Each panel's legend is under it, outside the axes (bottom and hspace leave it room): inside, any place of
+# it covered a trace or a check's band of some run (the 0.3 m/s of iteration 2, the 10.8-13.2 N*m band).
+_MARGINS = {"left": 0.065, "right": 0.975, "bottom": 0.135, "top": 0.93, "wspace": 0.2, "hspace": 0.52}
+_FIGSIZE = (11, 10)
+_LEGEND = {"loc": "upper center", "bbox_to_anchor": (0.5, -0.13), "ncol": 2, "fontsize": 7, "frameon": False,
+           "borderaxespad": 0.0, "handlelength": 1.8, "columnspacing": 1.2}
+_LABEL_CHARS = 60
+"""A legend entry longer than this wraps (a check's name is the user's text, up to 2,000 characters)."""
+_INSET_TICKS = 8
+"""The inset's tick labels, pt: readable at the report's width (6 pt was not)."""
 
 
 def fig4(runs: Sequence[tuple[str, dict[str, np.ndarray]]], torque_run: dict[str, np.ndarray] | None,
          path: Path, title: str = "", checks: Sequence[Check] = ()) -> Path:
-    """Draw :func:`figure4` into the PNG ``path`` and return ``path``."""
-    figure4(runs, torque_run, title, checks).savefig(path, dpi=_DPI)
+    """Draw :func:`figure4` into the PNG ``path`` and return ``path``.
+
+    Written whole through a new file and a rename (common/fileio.py): a link placed at ``path`` is replaced.
+    """
+    png = io.BytesIO()
+    figure4(runs, torque_run, title, checks).savefig(png, format="png", dpi=_DPI)
+    write_atomic(Path(path), png.getvalue())
     return path
 
 
@@ -79,7 +99,7 @@ def figure4(runs: Sequence[tuple[str, dict[str, np.ndarray]]], torque_run: dict[
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(11, 7.5))
+    fig = Figure(figsize=_FIGSIZE)
     FigureCanvasAgg(fig)
     a, b, c, d = fig.subplots(2, 2).flat
     first_float = first_ref = True
@@ -104,8 +124,12 @@ def figure4(runs: Sequence[tuple[str, dict[str, np.ndarray]]], torque_run: dict[
     d.set(title="(d) torques", xlabel="t [s]", ylabel="tau [N*mm]")
     bands = [k.threshold for k in checks if k.metric in _TORQUE_BANDS and not isinstance(k.threshold, tuple)]
     # lower right, over the stretch where the main curves lie flat on zero: it hides nothing that it does not show
-    inset = d.inset_axes((0.36, 0.1, 0.62, 0.5), label=INSET_LABEL)
-    inset.tick_params(labelsize=6)
+    inset = d.inset_axes((0.36, 0.2, 0.62, 0.45), label=INSET_LABEL)  # its tick labels above the zero line
+    inset.tick_params(labelsize=_INSET_TICKS)
+    from matplotlib.ticker import MaxNLocator
+
+    for ax in (inset.xaxis, inset.yaxis):  # few ticks: at 8 pt, the default number would run into each other
+        ax.set_major_locator(MaxNLocator(4, symmetric=ax is inset.yaxis))
     zoom = max([60.0, *(2e3 * th for th in bands)])
     if torque_run is not None:
         t = torque_run["t_s"]
@@ -121,14 +145,13 @@ def figure4(runs: Sequence[tuple[str, dict[str, np.ndarray]]], torque_run: dict[
         d.set_xlim(0, end)
         inset.set_xlim(0, end)
     inset.set_ylim(-zoom, zoom)
-    inset.text(0.98, 0.95, f"zoom: +-{zoom:g} N*mm", transform=inset.transAxes, fontsize=7, va="top", ha="right")
+    inset.text(0.98, 0.95, f"zoom: +-{zoom:g} N*mm", transform=inset.transAxes, fontsize=8, va="top", ha="right")
     _draw_checks(checks, {"v": a, "phi": b, "psi": c, "tau": d}, inset, _step_time(runs))
     for axis in (a, b, c, d, inset):
         axis.grid(True, alpha=0.3)
-    a.legend(fontsize=7, loc="center right")  # over the flat stretch: "best" would pick the transient
-    for axis in (b, c):
-        axis.legend(fontsize=7)
-    d.legend(fontsize=6.5, loc="upper right")
+    for axis in (a, b, c, d):  # under each panel: nothing it shows is covered (tests/test_report_looks.py)
+        handles, labels = axis.get_legend_handles_labels()
+        axis.legend(handles, [textwrap.fill(x, _LABEL_CHARS) for x in labels], **_LEGEND)
     if title:
         fig.suptitle(title)
     fig.subplots_adjust(**_MARGINS)
@@ -159,7 +182,7 @@ def _step_time(runs: Sequence[tuple[str, dict[str, np.ndarray]]]) -> float:
 def _check_label(c: Check) -> str:
     unit = _UNIT.get(c.metric.rsplit("_", 1)[-1], "")
     th = f"{c.threshold[0]:g}..{c.threshold[1]:g}" if isinstance(c.threshold, tuple) else f"{c.threshold:g}"
-    return f"check: {c.name} ({c.compare} {th}{unit})"
+    return f"check: {c.name} ({c.compare} {th}{unit})" + (", known deviation" if getattr(c, "known", "") else "")
 
 
 def _draw_checks(checks: Sequence[Check], panels: dict[str, Any], inset: Any, t_step: float) -> None:
@@ -228,9 +251,12 @@ _JOBS = {"fig4": fig4, "report": _write_report}
 """What the worker does: a figure, or the run folder's report.html (which inlines the figure, so it follows it)."""
 
 
-def _serve(conn: Any) -> None:
+def _serve(conn: Any, parent: int | None = None) -> None:
     """The worker's loop: warm up, then do each ``(job, args, kwargs)`` of :data:`_JOBS` received until
-    ``None`` or EOF."""
+    ``None`` or EOF; it dies with ``parent``, even one killed by SIGKILL (a forked child holds the parent's end
+    of the pipe too, so no EOF would come: common/child_process.py)."""
+    if parent is not None:
+        worker_dies_with_parent(parent)
     # Ctrl-C reaches the whole process group: the parent handles it (and ends this process), so that one
     # interrupt prints one message, not a second traceback from here
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -273,7 +299,7 @@ class FigureWorker:
         self._conn, child = ctx.Pipe()
         for stream in (sys.stdout, sys.stderr):  # a forked child would flush a copy of them again
             stream.flush()
-        self._proc = ctx.Process(target=_serve, args=(child,), name="pipebot-figures", daemon=True)
+        self._proc = ctx.Process(target=_serve, args=(child, os.getpid()), name="pipebot-figures", daemon=True)
         self._proc.start()
         child.close()
         return self

@@ -16,6 +16,8 @@ from typing import Any
 import numpy as np
 
 from pipebot.designer.design import Design
+from pipebot.hil.contract.checks import fails, verdict
+from pipebot.hil.results.claims_table import INSTRUCTION_NOTE, cell_mark, has_instructions, known_lines
 from pipebot.hil.results.markdown_table import md_row
 from pipebot.hil.robot import scenario as scenarios
 from pipebot.hil.runners.paper_build import PAPER_SCENARIOS, PIL_CORE
@@ -23,22 +25,44 @@ from pipebot.hil.runners.paper_build import PAPER_SCENARIOS, PIL_CORE
 
 @dataclass
 class Row:
-    """One claim: the paper's figure, and what each column measured."""
+    """One claim: the paper's figure, and what each column measured.
+
+    ``passed`` per column: whether the check held there (None: not judged there); ``known``: the check's
+    declared known deviation (its reason), which turns a failure into ``KNOWN`` and a pass into ``XPASS``
+    (hil/contract/checks.py's one rule, as ``pipebot hil`` applies it).
+    """
 
     claim: str
     paper: str
     measured: dict[str, str] = field(default_factory=dict)
     passed: dict[str, bool | None] = field(default_factory=dict)
+    known: str = ""
+
+    def verdicts(self) -> dict[str, str]:
+        """The verdict of each judged column (``PASS``, ``FAIL``, ``KNOWN``, ``XPASS``)."""
+        return {c: verdict(p, self.known) for c, p in self.passed.items() if p is not None}
+
+    @property
+    def fails(self) -> bool:
+        """A column fails the claim: ``FAIL``, or ``XPASS`` (declared known, but it holds)."""
+        return any(fails(v) for v in self.verdicts().values())
 
     @property
     def verdict(self) -> str:
         vals = [v for v in self.passed.values() if v is not None]
-        if vals and all(vals):
-            return "holds"
-        if vals and not any(vals):
-            return "does not hold"
+        if not vals:
+            return "not a claim"
         failing = [k for k, v in self.passed.items() if v is False]
-        return "partly (not: " + ", ".join(failing) + ")" if vals else "not a claim"
+        text = ("holds" if all(vals) else "does not hold" if not any(vals)
+                else "partly (not: " + ", ".join(failing) + ")")
+        if not self.known:  # the reason of a known one is in the row's "known" and the lines under the table
+            return text
+        return "known deviation" if not any(vals) else "unexpected pass" if all(vals) else f"{text}, unexpected pass"
+
+    def as_dict(self) -> dict[str, Any]:
+        """As reproduction.json holds the row."""
+        return {"claim": self.claim, "paper": self.paper, "measured": self.measured, "passed": self.passed,
+                "verdict": self.verdict, "known": self.known, "verdicts": self.verdicts(), "fails": self.fails}
 
 
 def published_gain() -> np.ndarray:
@@ -120,13 +144,11 @@ def markdown(table: dict[str, Any], design: Design, figure: bool = True) -> str:
         "|---|---|" + "---|" * len(cols) + "---|",
     ]
     for r in table["rows"]:
-        cells = []
-        for c in cols:
-            p = r["passed"].get(c)
-            mark = "" if p is None else (" ✓" if p else " ✗")
-            cells.append(r["measured"].get(c, "") + mark)
-        lines.append(md_row([r["claim"], r["paper"], *cells, r["verdict"]]))
-    lines += ["", "![Fig. 4 as reproduced](fig4.png)" if figure else "(no figure: `--plots none`)", ""]
+        cells = [r["measured"].get(c, "") + cell_mark(r, c, symbols=True) for c in cols]
+        lines.append(md_row([r["claim"], r["paper"], *cells,
+                             r["verdict"] + (f" ({r['known']})" if r.get("known") else "")]))
+    lines += ["", "![Fig. 4 as reproduced](fig4.png)" if figure
+              else table.get("no_figure", "(no figure: `--plots none`)"), ""]
     if table["bit_identical"]:
         same = all(table["bit_identical"].values())
         lines.append("Torques over " + ", ".join(cols[1:]) + ": "
@@ -136,6 +158,9 @@ def markdown(table: dict[str, Any], design: Design, figure: bool = True) -> str:
         lines.append(f"- {where}: {err}")
     for note in table["notes"]:
         lines.append(f"- {note}")
+    lines += [f"- {line}" for line in known_lines(table)]
+    if has_instructions(table):
+        lines.append(f"- {INSTRUCTION_NOTE}")
     lines += ["", "Metric definitions: hil/results/metrics.py; the claims as checks: hil/robot/scenarios/paper-*.toml;",
               "the paper's inconsistencies and the readings implemented: docs/errata.md.", ""]
     return "\n".join(lines)

@@ -16,11 +16,13 @@ in the same frames, one deframer); its verdict there says ``(model)``.
 from __future__ import annotations
 
 import json
+import textwrap
 from pathlib import Path
 from typing import Any, Callable
 
-from pipebot.common.fileio import write_atomic
+from pipebot.common.fileio import writable_folder, write_atomic
 from pipebot.designer.wire import REASONS
+from pipebot.hil.contract.checks import KNOWN, progress_text
 from pipebot.hil.faults.doc import EXPLAINED
 from pipebot.hil.robot import scenario as scenarios
 from pipebot.hil.results.markdown_table import md_row
@@ -56,7 +58,9 @@ def measured(r: RunResult) -> dict[str, str]:
     rejected = []
     for key, label in (("fault_rejects_bad_frame", "BAD_FRAME"), ("fault_rejects_out_of_range", "OUT_OF_RANGE"),
                        ("fault_rejects_bad_length", "BAD_LENGTH"), ("fault_rejects_unknown_id", "UNKNOWN_ID"),
-                       ("fault_duplicates_dropped", "DUPLICATES"), ("fault_frames_crc_rejected", "deframer model, both ways")):
+                       ("fault_duplicates_dropped", "DUPLICATES"),
+                       ("fault_frames_crc_rejected", "deframer model, both ways"),
+                       ("fault_far_step_rejected", "FAR_STEP"), ("fault_refused_answers", "harness refused")):
         if m.get(key):
             rejected.append(f"{label} {m[key]:g}")
     zero = m.get("fault_periods_to_zero_torque")
@@ -77,7 +81,7 @@ MEASURED = ("periods to safe", "periods to zero torque", "recover", "rejected", 
 
 
 def run_all(out: Path, transports: list[str], cc: str = "gcc", progress: Callable[[str], None] = print,
-            jobs: int | None = None, names: list[str] | None = None) -> dict[str, Any]:
+            jobs: int | None = None, names: list[str] | None = None, named: bool = True) -> dict[str, Any]:
     """Run every fault scenario over ``transports`` into ``out``; returns the table as a dict.
 
     Parameters
@@ -94,9 +98,12 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", progress: Callabl
         Runs at once (default one per core).
     names : list of str, optional
         The scenarios (default: every built-in fault scenario).
+    named : bool
+        Whether the user named ``transports``: one that cannot run here is then an error, not a column left
+        out (hil/contract/transports.py ``choose``).
     """
-    out.mkdir(parents=True, exist_ok=True)
-    design, transports, notes, art = prepare(out, transports, cc, progress)
+    writable_folder(out, "the output folder")  # read-only, or under a file: one line, exit 2, before any work
+    design, transports, notes, art = prepare(out, transports, cc, progress, named=named)
     progress(f"watchdog {design.doc['inputs']['config']['firmware']['watchdog_periods']} period(s)")
     names = names or fault_scenarios()
     order = [(n, t) for n in names for t in transports]
@@ -111,7 +118,7 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", progress: Callabl
                 key = order[shown]
                 r = results[key] = pool.result(key)
                 progress(f"{key[0]} over {key[1]}: {r.outcome.steps_done} steps, "
-                         f"{sum(c.passed for c in r.checks)}/{len(r.checks)} checks pass"
+                         f"{progress_text([c.verdict for c in r.checks])}"
                          + (f", ERROR {r.outcome.error}" if r.outcome.error else ""))
                 shown += 1
             if shown < len(order):
@@ -126,17 +133,19 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", progress: Callabl
                "measured": measured(ref),
                "measured_by_transport": {t: measured(r) for t, r in runs.items()},
                "verdict": {}, "failed": {}, "bit_identical": same_torques(list(runs.values()))}
+        row["known"] = {}
         for t, r in runs.items():
-            ok = r.passed
+            ok = r.passed  # the one rule (hil/contract/checks.py): a KNOWN check does not fail, an XPASS does
             row["verdict"][t] = ("ok" if ok else "NO") + (" (model)" if _model_on(sc, t) else "")
-            row["failed"][t] = ([f"{c.name}: {c.measured}" for c in r.checks if not c.passed]
-                                + ([r.outcome.error] if r.outcome.error else []))
+            row["failed"][t] = ([f"{c.name}: {c.measured}" + (f" ({c.note})" if c.note else "")
+                                 for c in r.checks if c.fails] + ([r.outcome.error] if r.outcome.error else []))
+            row["known"][t] = [f"{c.name}: {c.measured} ({c.note})" for c in r.checks if c.verdict == KNOWN]
         rows.append(row)
     table = {"design_hash": design.hash, "transports": transports, "rows": rows, "notes": notes,
              "watchdog_periods": design.doc["inputs"]["config"]["firmware"]["watchdog_periods"],
              "measured_columns": list(MEASURED), "runs": [run_folder_name(*k) for k in order],
              "all_hold": all(v.startswith("ok") for r in rows for v in r["verdict"].values())}
-    (out / "faults.json").write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
+    write_atomic(out / "faults.json", json.dumps(table, indent=2, sort_keys=True) + "\n")
     write_atomic(out / "faults.md", markdown(table))
     write_combined_junit(out / "junit.xml", "pipebot faults", design.hash, [(k, results[k]) for k in order])
     from pipebot.hil.results.html_report import write_report  # Jinja2: imported by the commands that write a report
@@ -145,21 +154,73 @@ def run_all(out: Path, transports: list[str], cc: str = "gcc", progress: Callabl
     return table
 
 
+TERMINAL_WIDTH = 100
+"""The widest line of ``pipebot faults``' terminal table (faults.md and report.html have every column)."""
+# The terminal table: (heading, the measured column it shows, the widest its cells may be before they wrap)
+_TERMINAL = (("fault", None, 20), ("safe after", "periods to safe", 16), ("recover", "recover", 7),
+             ("rejected", "rejected", 10), ("corrupt", "corrupt accepted", 7), ("miss/late", "missed/late", 9),
+             ("verdict", None, 10), ("torques", None, 7))  # 86 + 7 gaps of 2 = 100
+# the firmware's reject counters by a shorter name (the terminal only; faults.md keeps the counters' names)
+_SHORT = {"BAD_FRAME": "frame", "OUT_OF_RANGE": "range", "BAD_LENGTH": "length", "UNKNOWN_ID": "id",
+          "DUPLICATES": "dup", "deframer model, both ways": "crc", "FAR_STEP": "far", "harness refused": "refused"}
+TERMINAL_KEY = ("safe after: periods from the fault's start to SAFE, and its reason; rejected: frame = BAD_FRAME, "
+                "range = OUT_OF_RANGE, length = BAD_LENGTH, id = UNKNOWN_ID, dup = duplicates dropped, crc = the "
+                "deframer model's CRC rejects (both ways), far = FAR_STEP stamps, refused = answers the harness "
+                "refused; verdict: ok when every transport's checks hold, else the transports that fail; * a "
+                "transport's own fault run on another as its model. Every column (expected checks, periods to zero torque, torque jump, each transport's verdict): faults.md.")
+"""What the terminal table's short headings and cells stand for (printed under it)."""
+
+
+def _verdict_cell(r: dict[str, Any]) -> str:
+    bad = [t for t, v in r["verdict"].items() if not str(v).startswith("ok")]
+    model = "*" if any("(model)" in str(v) for v in r["verdict"].values()) else ""
+    return ("ok" if not bad else "NO: " + ", ".join(bad)) + model
+
+
 def table_lines(table: dict[str, Any], sep: str = "  ", markdown_table: bool = False) -> list[str]:
-    """The table as aligned text lines (or markdown rows)."""
+    """The table as aligned text lines within :data:`TERMINAL_WIDTH` columns (long cells wrap, continued two
+    spaces in; :data:`TERMINAL_KEY` says what the short headings mean), or, with ``markdown_table``, every
+    column as Markdown rows (faults.md)."""
     ts = table["transports"]
-    head = ["fault", "expected", *MEASURED, *ts, "torques"]
+
+    def torques(r: dict[str, Any]) -> str:
+        same = r["bit_identical"]
+        return "-" if same is None else ("bit-identical" if same else "DIFFER")
+
+    if markdown_table:
+        head = ["fault", "expected", *MEASURED, *ts, "torques"]
+        body = [[r["fault"], r["expected"], *(r["measured"][c] for c in MEASURED), *(r["verdict"][t] for t in ts),
+                 torques(r)] for r in table["rows"]]
+        return [md_row(head), "|" + "---|" * len(head)] + [md_row(row) for row in body]
     body = []
     for r in table["rows"]:
-        same = r["bit_identical"]
-        body.append([r["fault"], r["expected"], *(r["measured"][c] for c in MEASURED),
-                     *(r["verdict"][t] for t in ts),
-                     "-" if same is None else ("bit-identical" if same else "DIFFER")])
-    if markdown_table:
-        return [md_row(head), "|" + "---|" * len(head)] + [md_row(row) for row in body]
-    widths = [max(len(str(x)) for x in col) for col in zip(head, *body)]
-    return [sep.join(str(x).ljust(w) for x, w in zip(line, widths)).rstrip()
-            for line in [head, ["-" * w for w in widths], *body]]
+        rejected = r["measured"]["rejected"]
+        for long, short in _SHORT.items():
+            rejected = rejected.replace(long, short)
+        cells = {"fault": r["fault"], "verdict": _verdict_cell(r),
+                 "torques": {"bit-identical": "same"}.get(torques(r), torques(r)), "rejected": rejected}
+        body.append([cells.get(key) if col is None or key == "rejected" else r["measured"][col]
+                     for key, col, _ in _TERMINAL])
+    head = [key for key, _, _ in _TERMINAL]
+    widths = [min(cap, max(len(str(x)) for x in col)) for (_, _, cap), col in zip(_TERMINAL, zip(head, *body))]
+    lines = []
+    for row in [head, ["-" * w for w in widths], *body]:
+        wrapped = [textwrap.wrap(str(x), w, subsequent_indent="  ", break_on_hyphens=False) or [""]
+                   for x, w in zip(row, widths)]
+        for k in range(max(len(w) for w in wrapped)):
+            lines.append(sep.join((w[k] if k < len(w) else "").ljust(width)
+                                  for w, width in zip(wrapped, widths)).rstrip())
+    return lines
+
+
+def after_lines(table: dict[str, Any]) -> list[str]:
+    """What the terminal prints under :func:`table_lines`: the failures and known deviations of each run, the
+    notes, and :data:`TERMINAL_KEY`, each wrapped to :data:`TERMINAL_WIDTH` columns."""
+    items = [f"{r['fault']} over {t} failed: {f}" for r in table["rows"] for t, fs in r["failed"].items() for f in fs]
+    items += [f"{r['fault']} over {t}: {k}" for r in table["rows"] for t, ks in r.get("known", {}).items() for k in ks]
+    items += [*table["notes"], TERMINAL_KEY]
+    return [line for item in items for line in textwrap.wrap(item, TERMINAL_WIDTH, subsequent_indent="  ",
+                                                               break_on_hyphens=False)]
 
 
 def markdown(table: dict[str, Any]) -> str:
@@ -185,6 +246,9 @@ def markdown(table: dict[str, Any]) -> str:
         for t, failed in r["failed"].items():
             for f in failed:
                 lines.append(f"- {r['fault']} over {t} failed: {f}")
+        for t, known in r.get("known", {}).items():
+            for k in known:
+                lines.append(f"- {r['fault']} over {t}: {k}")
     for n in table["notes"]:
         lines.append(f"- {n}")
     lines += ["", EXPLAINED]

@@ -16,6 +16,7 @@ from pipebot.designer.codegen import generate
 from pipebot.designer.design import Design, make_design
 from pipebot.designer.design_file import canonical_json
 from pipebot.designer.firmware_build import Artifacts, build_firmware
+from pipebot.hil.contract import transports as transports_
 from pipebot.hil.runners import socketcan_runs
 from pipebot.hil.runners.run_folders import shown_path
 
@@ -26,17 +27,26 @@ PIL_CORE = "cortex-m3"
 
 
 def pil_missing() -> str | None:
-    """Why the pil column cannot run here, or None when it can."""
-    import shutil
+    """Why the pil column cannot run here, or None when it can (hil/contract/transports.py ``pil_missing``)."""
+    return transports_.pil_missing()
 
-    for tool, package in (("qemu-system-arm", "qemu-system-arm"), ("arm-none-eabi-gcc", "gcc-arm-none-eabi")):
-        if shutil.which(tool) is None:
-            return f"{tool} is not installed (apt-get install --no-install-recommends {package})"
+
+def why_not(transport: str, progress: Callable[[str], None] = lambda s: None) -> str | None:
+    """Why ``transport`` cannot run here (pil: QEMU or the ARM toolchain; socketcan: neither SocketCAN nor
+    the vcan box), or None; says how socketcan will run when it can."""
+    if transport == "pil":
+        return pil_missing()
+    if transport == socketcan_runs.TRANSPORT:
+        how, why = socketcan_runs.way()
+        if how is not None:
+            progress(f"socketcan column: {why}")
+        return why if how is None else None
     return None
 
 
 def prepare(out: Path, transports: list[str], cc: str, progress: Callable[[str], None],
-            while_compiling: Callable[[Design], None] | None = None) -> tuple[Design, list[str], list[str], Artifacts]:
+            while_compiling: Callable[[Design], None] | None = None,
+            named: bool = True) -> tuple[Design, list[str], list[str], Artifacts]:
     """Design the ``paper`` preset, generate and build into ``out/build``: what ``reproduce`` and ``faults`` share.
 
     Parameters
@@ -51,32 +61,37 @@ def prepare(out: Path, transports: list[str], cc: str, progress: Callable[[str],
         Receives one line per stage.
     while_compiling : callable, optional
         ``while_compiling(design)`` runs while the compilers do.
+    named : bool
+        Whether the user named ``transports`` (``--transports``): then one that cannot run here is an
+        error (:func:`pipebot.hil.contract.transports.choose`); False for the command's default set,
+        which shrinks with a note.
 
     Returns
     -------
     tuple
-        The design, the transports that can run (pil is left out, with a note, where its toolchain or QEMU
-        is missing; socketcan where there is neither SocketCAN nor the vcan box), the notes, and the firmware.
+        The design, the transports that can run (of the default set, pil is left out, with a note, where its
+        toolchain or QEMU is missing; socketcan where there is neither SocketCAN nor the vcan box), the notes,
+        and the firmware.
+
+    Raises
+    ------
+    UserError
+        A transport the user named cannot run here (before anything is designed or built).
     """
+    transports, notes = transports_.choose(transports if named else None, transports,
+                                           lambda t: why_not(t, progress))
+    for note in notes:
+        progress(note)
+    progress("designing the paper preset (LQR, PID, fixed point)...")
     design = make_design(config.load(preset="paper"))
     write_atomic(out / "build" / "design.json", canonical_json(design.doc))
     smp = design.doc["sampled"]
     progress(f"design {design.hash[:16]}: K computed; loops sampled at {smp['rate_hz']:g} Hz have spectral radius "
              f"{smp['stabilizer']['spectral_radius']:.4f} (stabilizer) and {smp['velocity']['spectral_radius']:.4f} (velocity)")
     generate(design.doc, out / "build" / "generated")
-    notes: list[str] = []
-    missing = pil_missing() if "pil" in transports else None
-    if missing:
-        transports = [t for t in transports if t != "pil"]
-        notes.append(f"pil column left out: {missing}")
-    if socketcan_runs.TRANSPORT in transports:
-        how, why = socketcan_runs.way()
-        if how is None:
-            transports = [t for t in transports if t != socketcan_runs.TRANSPORT]
-            notes.append(f"socketcan column left out: {why}")
-            progress(notes[-1])
-        else:
-            progress(f"socketcan column: {why}")
+    progress(f"building the firmware for {', '.join(transports) or 'no transport'} ({cc}"
+             + (f"; the {PIL_CORE} image with arm-none-eabi-gcc" if "pil" in transports else "")
+             + ")" + (", the float model meanwhile" if while_compiling is not None else "") + "...")
     # three make runs at once, each waiting on its compiler: the host program and the SIL library are one
     # compiler call each into fw-CC/ (firmware/Makefile: no object shared between them), the image its own folder
     with ThreadPoolExecutor(3) as ex:
@@ -87,8 +102,6 @@ def prepare(out: Path, transports: list[str], cc: str, progress: Callable[[str],
         art = [f.result() for f in host][0]  # fw-CC/ holds both the host program and the SIL library
         art = replace(art, elf=elf.result().elf) if elf else art
     progress(f"firmware built with {cc}: {shown_path(art.host_program)}")
-    if missing:
-        progress(notes[-1])
-    elif art.elf is not None:
+    if art.elf is not None:
         progress(f"{PIL_CORE} image built: {shown_path(art.elf)}")
     return design, transports, notes, art

@@ -8,6 +8,7 @@ in lockstep without faults goes through the batched C loop
 from __future__ import annotations
 
 import contextlib
+import os
 import statistics
 import sys
 import time
@@ -35,7 +36,10 @@ from pipebot.hil.results.plots import FigureWorker, fig4
 from pipebot.hil.runners.realtime import run_realtime
 from pipebot.hil.runners.sil_fast import run_sil_batch
 from pipebot.hil.results.recorder import Recorder
+from pipebot.hil.results.run_folder import make_run_folder
 from pipebot.hil.results.result_files import write_junit, write_metrics
+from pipebot.hil.robot import plant_c
+from pipebot.hil.robot.plant import PLANT_BACKEND_ENV
 from pipebot.hil.robot.scenario import Scenario
 from pipebot.hil.links.sil_library import SilApp, load_library
 from pipebot.hil.links.wire_codec import Wire
@@ -78,7 +82,8 @@ class RunResult:
 
     @property
     def passed(self) -> bool:
-        return self.outcome.error is None and self.not_valid is None and all(c.passed for c in self.checks)
+        """The run completed (and was valid) and no check fails it: each is PASS or KNOWN (hil/contract/checks.py)."""
+        return self.outcome.error is None and self.not_valid is None and not any(c.fails for c in self.checks)
 
 
 @contextlib.contextmanager
@@ -245,7 +250,12 @@ def run(doc: dict[str, Any], scenario: Scenario, art: Artifacts, opts: Transport
     wire = Wire(art.generated / "pipebot.dbc")
     rate = float(doc["sampled"]["rate_hz"])
     budget = budget_lines(opts, wire, rate)
-    folder.mkdir(parents=True, exist_ok=True)
+    # the compiled plant is cached in the run's build folder (the one the firmware was built in), never in the
+    # working folder; a library there that is not the plant's is refused now, in one line
+    plant_dir = art.generated.parent
+    if os.environ.get(PLANT_BACKEND_ENV, "").strip().lower() != "python":
+        plant_c.compiled_plant(plant_dir)
+    make_run_folder(folder)  # a folder that cannot be written is one line (exit 2), before the firmware starts
     if not plot:  # the folder holds this run's results only
         (folder / "fig4.png").unlink(missing_ok=True)
     recorder = Recorder(folder, opts.can_channel)
@@ -264,7 +274,7 @@ def run(doc: dict[str, Any], scenario: Scenario, art: Artifacts, opts: Transport
                     show = _progress(f"{scenario.name} over {opts.transport}") if progress else None
                     if opts.mode == "realtime":
                         run_realtime(doc, scenario, link, wire, recorder, allow_hash_mismatch, show,
-                                     out=outcome, timing=timing)
+                                     out=outcome, timing=timing, build_dir=plant_dir)
                     elif (opts.transport == "sil" and not opts.sil_python_loop
                           and run_sil_batch(doc, scenario, art, wire, recorder, outcome)):
                         if show:
@@ -272,7 +282,7 @@ def run(doc: dict[str, Any], scenario: Scenario, art: Artifacts, opts: Transport
                     else:
                         run_lockstep(doc, scenario, link, wire, recorder, allow_hash_mismatch, show, out=outcome,
                                      far_end=FarEnd(opts, art, wire, folder, extras) if scenario.faults else None,
-                                     answer_timeout_s=opts.answer_timeout_s)
+                                     answer_timeout_s=opts.answer_timeout_s, build_dir=plant_dir)
                     if "qemu" in extras:
                         timing["instructions_per_step"] = instruction_stats(extras["qemu"].instructions(), opts.core)
             except HashMismatch:
@@ -314,6 +324,10 @@ def run(doc: dict[str, Any], scenario: Scenario, art: Artifacts, opts: Transport
             "firmware_rejects": outcome.rejects, "firmware_sequence": outcome.sequence,
             "firmware_states_seen": outcome.states_seen,
             "foreign_frames": outcome.foreign_frames,  # frames on the bus that were no answer (shared SocketCAN)
+            "missed_steps": outcome.missed_steps, "late_answers": outcome.late_answers,  # no answer / another step's
+            "answer_wait": outcome.answer_wait,  # lockstep without faults: the adaptive wait (contract/waits.py)
+            "refused_answers": outcome.refused_answers,  # answers the design refused, by reason (contract/answers.py)
+            "firmware_other_messages": outcome.other_messages,  # the last of each other firmware message, by name
             "link_budget": budget,
         })
         write_junit(folder, f"{scenario.name}.{opts.transport}", checks, outcome.error, outcome.wall_s,

@@ -26,8 +26,9 @@ def add_transport_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--external-firmware", action="store_true",
                    help="the firmware runs elsewhere (a board): do not start the host program")
     p.add_argument("--answer-timeout", type=float, default=1.0, metavar="S",
-                   help="lockstep: seconds to wait for a step's answer before it counts as missed (default 1; "
-                        "shorter only over a link known to lose frames: a slow answer then counts as lost)")
+                   help="lockstep: the longest wait for a step's answer before it counts as missed (default 1). "
+                        "It is the whole wait until an answer was lost; then the wait adapts to the measured "
+                        "answer times (srtt + 4 rttvar, from 5 ms up to S), so a lost answer is cheap")
     p.add_argument("--allow-hash-mismatch", action="store_true", help="accept a firmware built from another design")
     p.add_argument("--design", metavar="FILE", default=str(DEFAULT_DESIGN), help=f"default: {DEFAULT_DESIGN}")
     p.add_argument("--build-dir", metavar="DIR", default=str(DEFAULT_BUILD_DIR),
@@ -36,8 +37,8 @@ def add_transport_arguments(p: argparse.ArgumentParser) -> None:
 
 
 EXIT_STATUSES = """exit status:
-  0    every check passed
-  1    a check failed
+  0    every check passed, or failed as declared `known` (a known deviation: KNOWN)
+  1    a check failed (FAIL), or one declared `known` passed (XPASS: remove `known`)
   2    an error: bad input, or the run could not go on (the firmware died, the link broke); one line on
        stderr, and the run folder holds what was done (junit.xml has an <error>)
   3    a realtime run that is not valid: the host, not the firmware, missed its deadlines (its sends more
@@ -177,6 +178,8 @@ def _report(folder: Path, doc: dict, figures: FigureWorker | None) -> None:
 
 def _summary(result, name: str, transport: str) -> None:
     """What was done, also when the run stopped early: steps, time, states, timing, checks."""
+    from pipebot.hil.contract.checks import verdict_counts
+
     for line in result.budget:
         print(f"link budget  {line}")
     o = result.outcome
@@ -195,17 +198,27 @@ def _summary(result, name: str, transport: str) -> None:
         print(f"  harness:  its sends late by median {late['median_ms']:.3f} ms, p99 {late['p99_ms']:.3f} ms, "
               f"max {late['max_ms']:.3f} ms; {tm['harness_late_periods']} of {o.steps_done} periods late by more "
               f"than half a period; longest gap between sends {_fmt(tm['harness_max_send_gap_ms'])} ms")
+    if o.refused_answers:  # answers the design refused (hil/contract/answers.py): not acted on
+        print(f"  refused {sum(o.refused_answers.values())} answers of the firmware: "
+              + ", ".join(f"{why} {n}" for why, n in sorted(o.refused_answers.items())))
     ins = result.timing.get("instructions_per_step") if result.timing else None
     if ins and ins["steps"]:
         print(f"  {ins['core']}: {ins['min']} / {ins['median']:g} / {ins['max']} instructions per control step "
               f"(min / median / max over {ins['steps']} steps, QEMU -icount)")
+        from pipebot.hil.results.claims_table import INSTRUCTION_NOTE_SHORT
+
+        print(f"    ({INSTRUCTION_NOTE_SHORT})")
     judged = not o.error and not result.not_valid
     for c in result.checks:
-        mark = ("PASS" if c.passed else "FAIL") if judged else "n/a "
-        print(f"  {mark}  {c.name}: {c.metric} = {_fmt(c.measured)} (needs {c.compare} {c.threshold})")
+        mark = c.verdict if judged else "n/a"
+        note = f"; {c.note}" if judged and c.note else ""
+        print(f"  {mark:<5}  {c.name}: {c.metric} = {_fmt(c.measured)} (needs {c.compare} {c.threshold}){note}")
     if result.checks and not judged:
         print("  (checks not judged: " + ("the realtime run is not valid" if result.not_valid else
                                           "the run did not complete") + ")")
+    elif result.checks:
+        print("  checks: " + verdict_counts([c.verdict for c in result.checks]))
+
 
 
 def _fmt(v) -> str:

@@ -13,12 +13,16 @@ from pipebot.hil.contract.transports import ALL_TRANSPORTS
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("reproduce", help="design, generate, build and run paper-1..3 over each transport; "
                                          "print the paper's claims beside what was measured",
-                       epilog="exit status: 0 the table was written; 2 an error (one line); 130 interrupted by "
-                              "SIGINT (143 SIGTERM, 129 SIGHUP): the runs stop and write their folders")
-    p.add_argument("--transports", default=",".join(ALL_TRANSPORTS),
-                   help=f"comma-separated (default {','.join(ALL_TRANSPORTS)}; pil is left out, saying so, without "
-                        "QEMU; socketcan (can over SocketCAN vcan0, in a user-mode Linux box where the kernel has "
-                        "none: docs/ci.md) without SocketCAN and without the box)")
+                       epilog="exit status: 0 the table was written and every claim holds or fails as declared "
+                              "`known`; 1 a claim does not hold (or one declared `known` holds: remove `known`), as "
+                              "`pipebot hil`; 2 an error (one line); 130 interrupted by "
+                              "SIGINT (143 SIGTERM, 129 SIGHUP): the runs stop at once and write their folders, and "
+                              "the table of what ran is written")
+    p.add_argument("--transports",  # None: the default set, which may shrink; a named one that cannot run is an error
+                   help=f"comma-separated (default {','.join(ALL_TRANSPORTS)}, of which pil is left out, saying so, "
+                        "without QEMU; socketcan (can over SocketCAN vcan0, in a user-mode Linux box where the kernel "
+                        "has none: docs/ci.md) without SocketCAN and without the box; a transport named here that "
+                        "cannot run is an error)")
     p.add_argument("-o", "--output", metavar="DIR", default="runs/reproduce", help="default: runs/reproduce/")
     p.add_argument("--cc", default="gcc", help="C compiler for the firmware (default gcc)")
     p.add_argument("--json", action="store_true", help="print the table as JSON")
@@ -45,7 +49,8 @@ def _jobs(text: str) -> int:
 def run(args: argparse.Namespace) -> int:
     from pipebot.hil.runners.reproduce import run_all
 
-    transports = [t.strip() for t in args.transports.split(",") if t.strip()]
+    named = args.transports is not None
+    transports = [t.strip() for t in args.transports.split(",") if t.strip()] if named else list(ALL_TRANSPORTS)
     for t in transports:
         if t not in ALL_TRANSPORTS:
             raise UserError(f"--transports: {t!r} is not one of {', '.join(ALL_TRANSPORTS)}")
@@ -54,17 +59,22 @@ def run(args: argparse.Namespace) -> int:
     quiet = args.json
     try:
         with stop_on_signals():  # SIGINT, SIGTERM, SIGHUP: every run stops in order and writes its folder
-            table = run_all(Path(args.output), transports, args.cc, plots=args.plots, jobs=args.jobs,
+            table = run_all(Path(args.output), transports, args.cc, plots=args.plots, jobs=args.jobs, named=named,
                             progress=(lambda s: print(s, flush=True, file=sys.stderr)) if quiet else
                             (lambda s: print(s, flush=True)))
     except Interrupted as exc:
-        print(f"pipebot reproduce: {exc}; the firmware processes are stopped, each run that had started is in "
-              f"{Path(args.output) / 'runs'}/ with what it did (metrics.json, junit.xml); no table was written",
-              file=sys.stderr)
+        out = Path(args.output)
+        if exc.result is None:
+            print(f"pipebot reproduce: {exc} before the runs started; no table was written", file=sys.stderr)
+        else:
+            print(f"pipebot reproduce: {exc}; the runs are stopped (each that had started is in {out / 'runs'}/ "
+                  f"with what it did); the table of what ran is in {out / 'reproduction.md'} (claims not run say "
+                  f"\"not run: interrupted\")", file=sys.stderr)
         return exc.exit_status
+    failed = 1 if table.get("failing") else 0  # FAIL or XPASS: the one rule of hil/contract/checks.py
     if args.json:
         print(json.dumps(table, indent=2, sort_keys=True))
-        return 0
+        return failed
     from pipebot.hil.results.claims_table import table_lines
 
     print()
@@ -72,5 +82,5 @@ def run(args: argparse.Namespace) -> int:
         print(line)
     figures = {"all": ", fig4.png, runs/*/fig4.png", "summary": ", fig4.png", "none": ""}[args.plots]
     print(f"\nreport: {Path(args.output) / 'report.html'} (beside it: reproduction.md, junit.xml{figures})")
-    return 0
+    return failed
 

@@ -136,13 +136,19 @@ class HilResult:
 
     @property
     def passed(self) -> bool:
-        """The run completed and every check passed."""
+        """The run completed and no check fails it: each PASS or KNOWN (a known deviation), none FAIL or XPASS
+        (declared known, but it holds: remove ``known``), as ``pipebot hil`` judges (hil/contract/checks.py)."""
         return self.run.passed
 
     @property
     def failed_checks(self) -> list[CheckResult]:
-        """The checks that failed."""
-        return [c for c in self.checks if not c.passed]
+        """The checks that fail the run: FAIL, and XPASS (an unexpected pass); a KNOWN one is not among them."""
+        return [c for c in self.checks if c.fails]
+
+    @property
+    def known_checks(self) -> list[CheckResult]:
+        """The checks that failed as declared ``known`` (KNOWN): reported, not failing."""
+        return [c for c in self.checks if c.verdict == "KNOWN"]
 
     @functools.cached_property
     def frames(self) -> list[Frame]:
@@ -153,13 +159,29 @@ class HilResult:
         """The frames of message ``name`` (``"TORQUE"``, ``"IMU"``, ...), in order."""
         return [f for f in self.frames if f.name == name]
 
+    def compare(self, baseline: "HilResult | str | Path", tol: Any = None) -> Any:
+        """``pipebot compare`` of this run against ``baseline`` (another result or a run folder): a
+        :class:`pipebot.hil.results.compare_runs.Comparison` (pipebot/pytest_plugin/baseline.py)."""
+        from pipebot.pytest_plugin.baseline import compare_results
+
+        return compare_results(self, baseline, tol)
+
+    def assert_matches(self, baseline: "HilResult | str | Path", tol: Any = None) -> Any:
+        """Assert this run matches ``baseline`` (a run folder, or another result: another transport) within
+        ``tol`` (None: exact; a TOML file as ``pipebot compare --tol``; or its tables as a dict); the
+        AssertionError shows what differs (pipebot/pytest_plugin/baseline.py)."""
+        __tracebackhide__ = True
+        from pipebot.pytest_plugin.baseline import assert_matches
+
+        return assert_matches(self, baseline, tol)
+
     def summary(self) -> str:
         """One line per failed check (for an assertion's message), or what stopped the run."""
         lines = [f"{self.scenario.name} over {self.transport}: run in {self.folder}"]
         if self.error:
             lines.append(f"  stopped: {self.error}")
-        lines += [f"  FAIL {c.name}: {c.metric} = {c.measured} (needs {c.compare} {c.threshold})"
-                  for c in self.failed_checks]
+        lines += [f"  {c.verdict} {c.name}: {c.metric} = {c.measured} (needs {c.compare} {c.threshold})"
+                  + (f"; {c.note}" if c.note else "") for c in self.failed_checks]
         return "\n".join(lines)
 
 
