@@ -9,14 +9,13 @@ from __future__ import annotations
 import io
 import json
 import math
-import os
-import secrets
 from pathlib import Path
 from typing import Any, Sequence
 
 from pipebot.hil.results.compare_runs import Comparison, Pair
 from pipebot.hil.results.markdown_table import md_row
 from pipebot.hil.results.run_folder import safe_slug
+from pipebot.common.fileio import write_atomic
 
 MAX_DETAILED = 50
 """Pairs whose differing rows the table lists; the others are counted (compare.json has them all)."""
@@ -156,17 +155,8 @@ def _clean(v: Any) -> Any:
 
 
 def _write(path: Path, data: bytes) -> Path:
-    """``data`` into ``path`` through a new file of a random name and a rename: a link planted in the output
-    folder (``compare.png -> /etc/passwd``) is replaced, never written through, and no reader sees half a file."""
-    tmp = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o644)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    """``data`` into ``path`` whole, never through a link planted in the output folder (common/fileio.py)."""
+    write_atomic(path, data)
     return path
 
 

@@ -27,6 +27,7 @@ from pipebot.common.paths import DEFAULT_DESIGN
 from pipebot.hil.contract.checks import FAIL, KNOWN, PASS, XPASS, fails, verdict_counts, verdict_note
 from pipebot.hil.results.claims_table import INSTRUCTION_NOTE, has_instructions
 from pipebot.hil.results.metrics import record_verdict
+from pipebot.hil.results.html_table import Cell, Table
 
 REPORT = "report.html"
 SCREENSHOT = "report.png"
@@ -40,26 +41,6 @@ KINDS = {"reproduction.json": "reproduce", "faults.json": "faults", "metrics.jso
 STATES = ("phi", "phidot", "psi", "psidot")  # eq. (14): the order of K's columns
 
 
-@dataclass(frozen=True)
-class Cell:
-    """One table cell: its text and a CSS class (``pass``, ``fail``, ``na`` or none)."""
-
-    text: str
-    cls: str = ""
-
-
-@dataclass
-class Table:
-    """A titled table; ``rows`` of :class:`Cell` (plain strings are wrapped)."""
-
-    title: str
-    head: list[str]
-    rows: list[list[Cell]] = field(default_factory=list)
-
-    def add(self, *cells: Cell | str | Any) -> None:
-        self.rows.append([c if isinstance(c, Cell) else Cell(_text(c)) for c in cells])
-
-
 @dataclass
 class Section:
     """A heading, lines of text, its tables, figures (caption, data URI), and notes after them."""
@@ -70,6 +51,11 @@ class Section:
     lines: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     folded: bool = False  # shown collapsed (<details>): long, and secondary
+
+
+def _table(title: str, head: list[str]) -> Table:
+    """A table whose plain values are shown by :func:`_text`."""
+    return Table(title, head, fmt=_text)
 
 
 def write_report(folder: Path, design: dict[str, Any] | None = None) -> Path:
@@ -203,7 +189,7 @@ def _figures(paths: list[Path]) -> list[tuple[str, str]]:
 
 def _run(folder: Path, m: dict[str, Any]) -> tuple[Cell, list[Section]]:
     judged = not m.get("error") and not m.get("realtime_not_valid")
-    checks = Table("Checks", ["check", "claim", "needs", "measured", "result"])
+    checks = _table("Checks", ["check", "claim", "needs", "measured", "result"])
     verdicts = [record_verdict(c) for c in m.get("checks", [])]
     for c, v in zip(m.get("checks", []), verdicts):
         note = verdict_note(v, c.get("known") or "")
@@ -221,7 +207,7 @@ def _run(folder: Path, m: dict[str, Any]) -> tuple[Cell, list[Section]]:
         summary.lines.append(f"error: {m['error']}")
     figures = Section("Figures", figures=_figures(sorted(folder.glob("*.png"))))
     link = Section("Link budget", lines=list(m.get("link_budget") or ["no link (sil): no budget"]))
-    counters = Table("Frame counters", ["group", "counter", "value"])
+    counters = _table("Frame counters", ["group", "counter", "value"])
     for group in ("firmware_counters", "firmware_rejects", "firmware_sequence"):
         for k, v in sorted((m.get(group) or {}).items()):
             counters.add(group.removeprefix("firmware_"), k, v)
@@ -232,10 +218,10 @@ def _run(folder: Path, m: dict[str, Any]) -> tuple[Cell, list[Section]]:
         counters.add("harness", "foreign frames", m["foreign_frames"])
     for why, n in sorted((m.get("refused_answers") or {}).items()):  # answers the design refused (contract/answers.py)
         counters.add("harness refused", why, n)
-    timing = Table("Timing", ["timing", "value"])
+    timing = _table("Timing", ["timing", "value"])
     for k, v in _flat(m.get("timing") or {}):
         timing.add(k, v)
-    metrics = Table("Metrics", ["metric", "value"])
+    metrics = _table("Metrics", ["metric", "value"])
     for k, v in sorted((m.get("metrics") or {}).items()):
         metrics.add(k, v)
     firmware = Section("Firmware", tables=[counters, timing])
@@ -253,7 +239,7 @@ def _flat(d: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
 
 def _reproduce(folder: Path, t: dict[str, Any]) -> tuple[Cell, list[Section]]:
     cols = t["columns"]
-    claims = Table("Claims", ["claim", "paper", *cols, "verdict"])
+    claims = _table("Claims", ["claim", "paper", *cols, "verdict"])
     for r in t["rows"]:
         cells = []
         for c in cols:
@@ -291,8 +277,8 @@ def _faults(folder: Path, t: dict[str, Any]) -> tuple[Cell, list[Section]]:
     ts = t["transports"]
     measured = t.get("measured_columns") or (sorted(t["rows"][0]["measured"]) if t["rows"] else [])
     # two tables, the verdicts and what was measured: as one (14 columns) it was wider than a laptop's page
-    table = Table("Verdicts", ["fault", "expected", *ts, "torques"])
-    figures = Table(f"Measured ({ts[0] if ts else '-'} run; the others agree where the torques are bit-identical)",
+    table = _table("Verdicts", ["fault", "expected", *ts, "torques"])
+    figures = _table(f"Measured ({ts[0] if ts else '-'} run; the others agree where the torques are bit-identical)",
                     ["fault", *measured])
     for r in t["rows"]:
         same = r.get("bit_identical")
@@ -315,12 +301,12 @@ def _runs(folder: Path, names: list[str] | None) -> list[Section]:
         names = sorted(p.parent.name for p in (folder / "runs").glob("*/metrics.json"))
     runs = [(n, _json(folder / "runs" / n / "metrics.json")) for n in names
             if (folder / "runs" / n / "metrics.json").is_file()]
-    table = Table("Runs", ["run", "steps", "wall [s]", "checks", "error"])
-    ins = Table("Instructions per control step (pil, QEMU -icount)", ["run", "core", "min", "median", "max", "steps"])
+    table = _table("Runs", ["run", "steps", "wall [s]", "checks", "error"])
+    ins = _table("Instructions per control step (pil, QEMU -icount)", ["run", "core", "min", "median", "max", "steps"])
     groups = ("counters", "rejects", "sequence")
-    counters = Table("Frame counters", ["run", *(f"{g} (non-zero)" for g in groups)])
+    counters = _table("Frame counters", ["run", *(f"{g} (non-zero)" for g in groups)])
     names_of: dict[str, set[str]] = {g: set() for g in groups}
-    budget = Table("Link budget", ["run", "budget"])
+    budget = _table("Link budget", ["run", "budget"])
     for name, m in runs:
         verdicts = [record_verdict(c) for c in m.get("checks", [])]
         table.add(name, f"{m.get('steps')}/{m.get('steps_planned')}", _seconds(m.get("wall_s")),
@@ -355,26 +341,26 @@ def _design(d: dict[str, Any] | None, want: str | None) -> Section:
                        "(`pipebot report DIR --design FILE` names it)")
         return s
     cfg = d.get("inputs", {}).get("config", {})
-    facts = Table("Summary", ["what", "value"])
+    facts = _table("Summary", ["what", "value"])
     for k, v in (("design hash", d.get("design_hash")), ("source", d.get("inputs", {}).get("source")),
                  ("generator", d.get("generator")), ("control rate [Hz]", d.get("sampled", {}).get("rate_hz")),
                  ("torque limit [N*m]", cfg.get("control", {}).get("torque_limit_Nm")),
                  ("watchdog [periods]", cfg.get("firmware", {}).get("watchdog_periods")),
                  ("LQR", d.get("lqr", {}).get("method"))):
         facts.add(k, v)
-    k_table = Table("LQR gain K (u = -K x)", ["", *STATES])
+    k_table = _table("LQR gain K (u = -K x)", ["", *STATES])
     for i, row in enumerate(d.get("lqr", {}).get("K", [])):
         k_table.add(f"tau{i + 1}", *row)
     pid = d.get("pid", {})
-    pid_table = Table(f"PID ({pid.get('method', '?')}, T_s = {_text(pid.get('ts_s'))} s)", ["coefficient", "value",
+    pid_table = _table(f"PID ({pid.get('method', '?')}, T_s = {_text(pid.get('ts_s'))} s)", ["coefficient", "value",
                                                                                           "formula"])
     for name, formula in sorted(pid.get("formulas", {}).items()):
         pid_table.add(name, pid.get(name), formula)
-    loops = Table("Sampled loops", ["loop", "spectral radius", "lowest stable rate [Hz]"])
+    loops = _table("Sampled loops", ["loop", "spectral radius", "lowest stable rate [Hz]"])
     for name in ("stabilizer", "velocity"):
         loop = d.get("sampled", {}).get(name, {})
         loops.add(name, loop.get("spectral_radius"), loop.get("lowest_stable_rate_hz"))
-    formats = Table("Fixed-point formats", ["signal", "format", "word bits", "fraction bits", "lsb", "max"])
+    formats = _table("Fixed-point formats", ["signal", "format", "word bits", "fraction bits", "lsb", "max"])
     for name, f in sorted(d.get("fixed_point", {}).get("formats", {}).items()):
         formats.add(name, f.get("name"), f.get("word_bits"), f.get("frac_bits"), f.get("lsb"), f.get("max"))
     s.tables = [facts, k_table, pid_table, loops, formats]

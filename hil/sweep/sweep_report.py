@@ -26,6 +26,7 @@ import jinja2
 
 from pipebot.common.errors import UserError
 from pipebot.common.fileio import read_regular, write_atomic
+from pipebot.hil.results.html_table import Cell, Table
 
 REPORT = "report.html"
 SUMMARY = "summary.json"
@@ -38,26 +39,6 @@ OUTCOMES = ("stabilized", "saturated", "failed")  # hil/sweep/rows.py's, without
 _FIGURE = re.compile(r"^[A-Za-z0-9_.\[\]-]{1,200}\.png$")
 
 
-@dataclass(frozen=True)
-class Cell:
-    """One table cell: its text and a CSS class (``pass``, ``fail``, ``na``, ``code`` or none)."""
-
-    text: str
-    cls: str = ""
-
-
-@dataclass
-class Table:
-    """A titled table of :class:`Cell` rows."""
-
-    title: str
-    head: list[str]
-    rows: list[list[Cell]] = field(default_factory=list)
-
-    def add(self, *cells: Cell | Any) -> None:
-        self.rows.append([c if isinstance(c, Cell) else Cell(text(c)) for c in cells])
-
-
 @dataclass
 class Section:
     """A heading, its lines, tables, figures (caption, data URI) and notes."""
@@ -68,6 +49,11 @@ class Section:
     figures: list[tuple[str, str]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     folded: bool = False  # shown collapsed (<details>): long, and secondary
+
+
+def _table(title: str, head: list[str]) -> Table:
+    """A table whose plain values are shown by :func:`text`."""
+    return Table(title, head, fmt=text)
 
 
 def read_file(path: Path, max_bytes: int = MAX_FILE_BYTES) -> bytes:
@@ -173,7 +159,7 @@ def _overview(s: dict[str, Any]) -> Section:
                   f"{s['runs']} runs, {s['designs_made']} design{'s' * (s['designs_made'] != 1)} made, "
                   f"{s['wall_s']:.1f} s" + (f" (estimated {est['time_s']:.0f} s)" if "time_s" in est else "")
                   + f"; errors {s['errors']}"]
-    t = Table("Outcomes", ["outcome", "runs", "share"])
+    t = _table("Outcomes", ["outcome", "runs", "share"])
     n = max(1, int(s["runs"]))
     for name in OUTCOMES:  # summary.json's keys are sorted: the page keeps the outcomes' own order
         count = s["outcomes"][name]
@@ -191,7 +177,7 @@ def _checks(s: dict[str, Any]) -> Section:
         sec.lines.append("No checks: the spec's [checks] chose none, so no run is judged by one; the outcome above "
                          "is the verdict. [checks] use = [...] in the spec names the scenario's checks to judge.")
         return sec
-    t = Table("Pass rate per check", ["check", "runs passed", "pass rate"])
+    t = _table("Pass rate per check", ["check", "runs passed", "pass rate"])
     n = int(s["runs"])
     for name in s["checks"]:  # in the spec's order
         rate = s["pass_rate_per_check"][name]
@@ -221,7 +207,7 @@ def _figure_order(name: str) -> tuple[int, str]:
 def _worst(s: dict[str, Any], columns: tuple[str, ...] = ()) -> Section:
     """The worst run of ``columns`` (the summary's lines), or of every column, folded."""
     sec = Section("Worst cases" if columns else "Every column's worst run", folded=not columns)
-    t = Table("The least headroom, the largest magnitude of the others" if columns else f"{len(s['worst'])} columns",
+    t = _table("The least headroom, the largest magnitude of the others" if columns else f"{len(s['worst'])} columns",
               ["column", "value", "run", "its swept values", "runs without a value"])
     for col in columns or list(s["worst"]):  # the summary's lines in their order, or every column
         w = s["worst"].get(col, {})
@@ -245,7 +231,7 @@ def _failing(s: dict[str, Any], rows: list[dict[str, str]]) -> Section:
     if not failing:
         sec.lines.append("None: no run failed" + (" or failed a check." if s.get("checks") else "."))
         return sec
-    t = Table(f"The first {min(len(failing), MAX_FAILING_SHOWN)} of {len(failing)}",
+    t = _table(f"The first {min(len(failing), MAX_FAILING_SHOWN)} of {len(failing)}",
               ["run", *swept, "outcome", "checks not held", "error"])
     for r in failing[:MAX_FAILING_SHOWN]:
         bad = [k[len("check."):] for k, v in r.items() if k.startswith("check.") and v == "False"]
@@ -270,7 +256,7 @@ def _number(v: str | None) -> str:
 
 def _designs(s: dict[str, Any]) -> Section:
     sec = Section("Designs")
-    t = Table(f"{len(s['designs'])} design{'s' * (len(s['designs']) != 1)}", ["design", "config values", "design.json"])
+    t = _table(f"{len(s['designs'])} design{'s' * (len(s['designs']) != 1)}", ["design", "config values", "design.json"])
     for h, d in s["designs"].items():
         t.add(h, text(d.get("config")) if d.get("config") else "the spec's config", Cell(d["design_json"], "code"))
     sec.tables.append(t)
