@@ -54,10 +54,32 @@ def line_buffered() -> None:
             pass
 
 
+_stop_noted: list[int] = []
+"""SIGINTs seen before a command installed its own handler (:func:`_note_sigint`)."""
+
+
+def _note_sigint(signum: int, frame: object) -> None:
+    """SIGINT at start-up: noted, then raised as Python's own handler does.
+
+    A KeyboardInterrupt raised while a C extension initialises (numpy's, importing ``datetime``) comes out
+    as an ImportError, not as a KeyboardInterrupt: the note tells :func:`main` that the ImportError was
+    the Ctrl-C.
+    """
+    _stop_noted.append(signum)
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script (and of ``python -m pipebot``)."""
     command = None
     try:
+        import signal
+
+        try:
+            if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+                signal.signal(signal.SIGINT, _note_sigint)
+        except ValueError:  # not the main thread (an embedding caller): Python's handler stays
+            pass
         line_buffered()
         from pipebot.common.errors import UserError
 
@@ -74,6 +96,10 @@ def main(argv: list[str] | None = None) -> int:
             return 0
     except KeyboardInterrupt as exc:  # also a stop signal a command did not turn into its own message
         return interrupted(command, exc)
+    except Exception:  # noqa: BLE001 - only when a Ctrl-C came first: then it is the Ctrl-C's doing
+        if _stop_noted:
+            return interrupted(command)
+        raise
 
 
 def _clear_sigint_note() -> None:
